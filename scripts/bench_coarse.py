@@ -24,7 +24,10 @@ from recon.column_check import column_pitch_m, shifted
 from recon.transforms import Rigid3
 from scenes.config import load_scene, preset_names
 from scenes.scene import build_scene, render_image
-from scripts.bench_detect import ROOT, VIEWS
+
+# A sibling script: run as scripts/bench_coarse.py or from scripts/bench.py, scripts/ is on
+# the path.
+from bench_detect import ROOT, VIEWS  # isort: skip
 
 log = logging.getLogger(__name__)
 
@@ -91,9 +94,14 @@ def bench_preset(name: str) -> list[dict]:
 
 
 def run() -> dict[str, dict]:
-    """Print the per-view table and give, per preset, views within 30 px and median time."""
+    """Print the per-view table and give, per preset, the views within 30 px, the median
+    error (px) and the median time per call (s)."""
     cv2.setNumThreads(1)
-    summary = {}
+    summary: dict[str, dict] = {
+        "coarse_within_30px": {},
+        "coarse_px_median": {},
+        "coarse_time_s": {},
+    }
     for name in preset_names():
         rows = bench_preset(name)
         for r in rows:
@@ -103,14 +111,14 @@ def run() -> dict[str, dict]:
                 f"cost {r['cost_px']:4.2f} px) {r['time_s']:.3f} s"
             )
         good = sum(r["err_px"] <= WINDOW_PX for r in rows)
-        summary[name] = {
-            "within_30px": f"{good}/{len(rows)}",
-            "median_err_px": float(np.median([r["err_px"] for r in rows])),
-            "median_time_s": float(np.median([r["time_s"] for r in rows])),
-        }
+        err_px = float(np.median([r["err_px"] for r in rows]))
+        time_s = float(np.median([r["time_s"] for r in rows]))
+        summary["coarse_within_30px"][name] = f"{good}/{len(rows)}"
+        summary["coarse_px_median"][name] = err_px
+        summary["coarse_time_s"][name] = time_s
         print(
-            f"{name:16s} summary: {good}/{len(rows)} within {WINDOW_PX:.0f} px, median "
-            f"{summary[name]['median_err_px']:.1f} px, {summary[name]['median_time_s']:.3f} s"
+            f"{name:16s} summary: {good}/{len(rows)} within {WINDOW_PX:.0f} px, "
+            f"median {err_px:.1f} px, {time_s:.3f} s"
         )
     return summary
 
