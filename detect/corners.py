@@ -85,6 +85,9 @@ class CornerMeasurements:
         Median edge contrast over image noise, the weaker edge.
     shift_px : (N,) ndarray
         Distance from the prediction.
+    edge_support : (N, 2) ndarray
+        Share of each edge's profiles that show it (contrast enough, on the fitted line):
+        evidence that the edge is there even where the corner is not measured.
     """
 
     uv_px: np.ndarray
@@ -94,6 +97,7 @@ class CornerMeasurements:
     inlier_share: np.ndarray
     contrast_sigma: np.ndarray
     shift_px: np.ndarray
+    edge_support: np.ndarray
 
 
 def measure_edges(
@@ -108,6 +112,11 @@ def measure_edges(
     shape = query.gap_px.shape
     centres = query.edge_uv_px.reshape(-1, 2)
     normals = query.edge_normal.reshape(-1, 2)
+    along = strip_offsets_px(config)
+    if len(along) > 1:
+        tangents = _tangents(query).reshape(-1, 2)
+        centres = centres[:, None, :] + along[None, :, None] * tangents[:, None, :]
+        normals = np.broadcast_to(normals[:, None, :], centres.shape)
     gaps = query.gap_px.reshape(-1)
     narrow = (gaps >= 0.5) & (gaps <= config.narrow_gap_max_px)
     offset = np.zeros(len(gaps))
@@ -117,12 +126,12 @@ def measure_edges(
     lut = linear_lut(fit_config.gamma)
     if narrow.any():
         s = np.arange(-reach, reach + config.narrow_gap_max_px + 1e-9, config.step_px)
-        prof = sample_profiles(image, centres[narrow], normals[narrow], s)
+        prof = _strip_mean(sample_profiles, image, centres[narrow], normals[narrow], s)
         res = measure_gap_lines(prof, s, gaps[narrow], search_px, config)
         offset[narrow], contrast[narrow], valid[narrow] = res.offset_px, res.contrast, res.valid
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
-            lin = sample_linear(image, centres[narrow], normals[narrow], sf, lut)
+            lin = _strip_mean(sample_linear, image, centres[narrow], normals[narrow], sf, lut)
             fit = fit_edge_models(
                 lin, sf, res.offset_px, res.offset_px + gaps[narrow], None, fit_config
             )
@@ -130,12 +139,12 @@ def measure_edges(
     step = ~narrow
     if step.any():
         s = np.arange(-reach, reach + 1e-9, config.step_px)
-        prof = sample_profiles(image, centres[step], normals[step], s)
+        prof = _strip_mean(sample_profiles, image, centres[step], normals[step], s)
         res = measure_steps(prof, s, search_px, config)
         offset[step], contrast[step], valid[step] = res.offset_px, res.contrast, res.valid
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
-            lin = sample_linear(image, centres[step], normals[step], sf, lut)
+            lin = _strip_mean(sample_linear, image, centres[step], normals[step], sf, lut)
             g = gaps[step]
             reach_out = np.where(
                 g > 0, np.clip(g - 2.5, 1.5, fit_config.window_px), fit_config.window_px
@@ -143,6 +152,39 @@ def measure_edges(
             fit = fit_edge_models(lin, sf, res.offset_px, None, reach_out, fit_config)
             offset[step] = np.where(fit.ok, fit.edge_px, res.offset_px)
     return EdgeOffsets(offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape))
+
+
+def strip_offsets_px(config: ProfileConfig) -> np.ndarray:
+    """Give the offsets (px) along the edge of the parallel profiles each profile averages.
+
+    They run from the profile's point away from the corner, so the first profile stays
+    clear of the crossing gap; the strip's mean offset is added to the profile's distance
+    from the corner (``edge_t_px``) when the edge line is fitted.
+    """
+    if config.strip_px <= 0:
+        return np.zeros(1)
+    return np.linspace(0.0, config.strip_px, 1 + round(config.strip_px / config.strip_spacing_px))
+
+
+def _tangents(query: CornerQuery) -> np.ndarray:
+    """Give unit tangents (N, 2, K, 2) of the edges at their sample points, pointing away
+    from the corner."""
+    normal = query.edge_normal
+    tangent = np.stack([-normal[..., 1], normal[..., 0]], axis=-1)
+    away = query.edge_uv_px[:, :, -1:, :] - query.edge_uv_px[:, :, :1, :]
+    sign = np.where((tangent * away).sum(axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    return tangent * sign
+
+
+def _strip_mean(sampler, image: np.ndarray, centres: np.ndarray, normals: np.ndarray,
+                s_px: np.ndarray, *args) -> np.ndarray:  # fmt: skip
+    """Give ``sampler``'s profiles (M, S) at ``centres`` (M, 2) or the mean over the strips
+    of parallel profiles at ``centres`` (M, L, 2); NaN where any sample is outside."""
+    if centres.ndim == 2:
+        return sampler(image, centres, normals, s_px, *args)
+    m, lines = centres.shape[:2]
+    prof = sampler(image, centres.reshape(-1, 2), normals.reshape(-1, 2), s_px, *args)
+    return prof.reshape(m, lines, -1).mean(axis=1)
 
 
 def _fit_edges(
@@ -215,7 +257,8 @@ def refine_corners(
     k = query.gap_px.shape[2]
     contrast_ok = meas.contrast >= config.min_contrast_sigma * noise_sigma
     ok = meas.valid & contrast_ok
-    t = query.edge_t_px.reshape(2 * n, k)
+    # A strip's profile measures the edge at the strip's middle.
+    t = query.edge_t_px.reshape(2 * n, k) + strip_offsets_px(config.profile).mean()
     a, b, rms, n_in, sigma_a = _fit_edges(
         t, meas.offset_px.reshape(2 * n, k), ok.reshape(2 * n, k), config
     )
@@ -253,4 +296,5 @@ def refine_corners(
         inlier_share=share.min(axis=1),
         contrast_sigma=med_contrast / max(noise_sigma, 1e-9),
         shift_px=np.linalg.norm(uv - query.uv_px, axis=1),
+        edge_support=share,
     )

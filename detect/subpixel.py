@@ -29,6 +29,11 @@ class ProfileConfig:
     narrow_gap_max_px: float = 7.0  # wider gaps are read as two steps
     line_margin_px: float = 2.5  # deficit window beyond the gap's half width (blur reach)
     step_window_px: float = 2.0  # half window of the gradient centroid
+    # Each profile is the mean of parallel ones spread this far along the edge (away from
+    # the corner): noise falls as the root of their number, and a straight edge's offset
+    # is that of the strip's middle. 0: single profiles.
+    strip_px: float = 4.0
+    strip_spacing_px: float = 1.0  # between the parallel profiles (about independent noise)
 
 
 @dataclass(frozen=True)

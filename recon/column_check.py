@@ -5,15 +5,22 @@ column pitch draw corners on the same image lines. What tells them apart is wher
 repetition breaks: the module's ends (a shifted grid predicts a column of corners on the
 ground and leaves a real column unlabelled), the wide gaps between modules (0.31 m on
 ET-150 against 0.01 m between facets: a shifted grid predicts them a column off) and the
-edge of the picture cuts neither. Each offset is scored by how many of its predicted
-corners are measured where it puts them; an offset nearly as good as the best one means
-the image alone cannot fix the ids, and the prior decides only if it is far sharper than
-a column.
+edge of the picture cuts neither. Each offset is scored by how much of its predicted
+facet edges the image shows where it puts them (the share of each edge's profiles with
+the contrast of a real edge), less how much it does not; an offset nearly as good as the
+best one means the image alone cannot fix the ids, and the prior decides only if it is
+far sharper than a column.
+
+Edges, not corners: a corner needs both its edges well measured and their crossing
+within a pixel, and on a blurred, noisy, cloud-lit image (et150-hard) only a third of
+the true corners are, so corner counts tied between offsets even from the true pose;
+the edges' evidence separated the true offset from its neighbours by 20 to 30 edges of
+about 220 on the same views, and by 45 on et150-orbit.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -33,9 +40,8 @@ class ColumnConfig:
     search_px: tuple[float, ...] = (4.0, 2.5)  # measuring passes for each hypothesis
     huber_px: float = 0.7  # PnP refit of each hypothesis
     agree_px: float = 1.0  # a corner counts for a hypothesis if measured this near it
-    min_margin: int = 3  # score by which the best offset must win ...
-    min_margin_share: float = 0.08  # ... or this share of its corners, the larger (noisy)
-    noise_z: float = 2.0  # ... or this many sqrt(corners missed + 1), the largest
+    min_margin: float = 3.0  # score (edges) by which the best offset must win ...
+    noise_z: float = 2.0  # ... or this many sqrt(edges not shown + 1), the larger
     min_count: int = 8  # corners the best offset must explain at all
     prior_sigmas: float = 3.0  # an offset this many prior sigmas off is ruled out
 
@@ -50,6 +56,8 @@ class ColumnVerdict:
         Best column offset relative to the pose tested (0: the pose is right).
     counts : dict
         Corners agreeing with each offset.
+    scores : dict
+        Each offset's facet edges shown less those not shown (edge units).
     ambiguous : bool
         Another offset is about as well supported, and the prior cannot rule it out.
     message : str
@@ -59,6 +67,7 @@ class ColumnVerdict:
     counts: dict[int, int]
     ambiguous: bool
     message: str
+    scores: dict[int, float] = field(default_factory=dict)
 
 
 def column_pitch_m(design: TroughDesign) -> float:
@@ -73,31 +82,47 @@ def shifted(pose: Rigid3, shift: int, pitch_m: float) -> Rigid3:
     return pose * Rigid3(np.eye(3), np.array([0.0, shift * pitch_m, 0.0]))
 
 
+@dataclass(frozen=True)
+class _Support:
+    """What one labelling's refitted pose explains."""
+
+    explained: int  # corners measured within agree_px of the pose
+    predicted: int  # corners predicted
+    shown: float  # facet edges the image shows (sum of each edge's share of profiles)
+    edges: int  # facet edges predicted (two per corner)
+
+    @property
+    def score(self) -> float:
+        return 2.0 * self.shown - self.edges
+
+
 def _count(
     image: np.ndarray, camera: Camera, design: TroughDesign, pose: Rigid3, noise: float,
     config: ColumnConfig, predict_config: PredictConfig, corner_config: CornerConfig,
-) -> tuple[int, int]:  # fmt: skip
-    """Give how many corners the best pose under this labelling explains, and predicts.
+) -> _Support:  # fmt: skip
+    """Give what the best pose under this labelling explains, and predicts.
 
     The pose is refitted to the labelling first: a pose fitted to a grid labelled a column
     off has extrapolated the column it could not see, and would undercount the right one.
     """
-    predicted = 0
+    none = _Support(0, 0, 0.0, 0)
     for search in config.search_px:
         pred = predict(camera, design, pose, predict_config)
-        predicted = len(pred)
-        if predicted < 6:
-            return 0, predicted
+        if len(pred) < 6:
+            return replace(none, predicted=len(pred), edges=2 * len(pred))
         meas = refine_corners(image, pred.query, search, noise, corner_config)
         found = np.flatnonzero(meas.found)
         if len(found) < 6:
-            return 0, predicted
+            return replace(none, predicted=len(pred), edges=2 * len(pred))
         pose, residual = robust_pnp(
             camera, pred.points_world[found], meas.uv_px[found], pose, config.huber_px
         )
         if pose is None:
-            return 0, predicted
-    return int((residual <= config.agree_px).sum()), predicted
+            return replace(none, predicted=len(pred), edges=2 * len(pred))
+    return _Support(
+        int((residual <= config.agree_px).sum()), len(pred), float(meas.edge_support.sum()),
+        2 * len(pred),
+    )  # fmt: skip
 
 
 def column_verdict(
@@ -130,43 +155,35 @@ def column_verdict(
     pitch = column_pitch_m(design)
     if pitch == 0.0:
         return ColumnVerdict(0, {0: -1}, False, "one column")
-    # Counts fall off on either side of the right offset: test one column either way,
-    # and go farther only while the best sits at the edge of what was tested.
-    # Score: corners explained less corners predicted but not explained. A labelling a
-    # column off predicts a column on the ground beyond the module's end (or across a
-    # module gap) and finds nothing there; hidden corners count against every labelling
-    # alike.
-    counts: dict[int, int] = {}
-    scores: dict[int, int] = {}
-    missed: dict[int, int] = {}
+    # Support falls off on either side of the right offset: test one column either way,
+    # and go farther only while the best sits at the edge of what was tested. A labelling
+    # a column off predicts a column on the ground beyond the module's end (or across a
+    # module gap) whose edges the image does not show; hidden edges count against every
+    # labelling alike.
+    support: dict[int, _Support] = {}
     todo = [-1, 0, 1]
     while todo:
         for k in todo:
-            explained, predicted = _count(
+            support[k] = _count(
                 image, camera, design, shifted(pose, k, pitch), noise, config, predict_config,
                 corner_config,
             )  # fmt: skip
-            counts[k] = explained
-            scores[k] = 2 * explained - predicted
-            missed[k] = predicted - explained
-        top = max(scores, key=lambda k: (scores[k], -abs(k)))
+        top = max(support, key=lambda k: (support[k].score, -abs(k)))
         nxt = top + (1 if top > 0 else -1)
-        todo = [nxt] if top != 0 and nxt not in scores and abs(nxt) <= config.shifts else []
-    best = max(scores, key=lambda k: (scores[k], -abs(k)))
+        todo = [nxt] if top != 0 and nxt not in support and abs(nxt) <= config.shifts else []
+    counts = {k: s.explained for k, s in support.items()}
+    scores = {k: round(s.score, 1) for k, s in support.items()}
+    best = max(support, key=lambda k: (support[k].score, -abs(k)))
     if counts[best] < config.min_count:
         return ColumnVerdict(
             best, counts, True,
             f"grid not confirmed: no column offset explains more than {max(counts.values())}"
-            " corners",
+            " corners", scores,
         )  # fmt: skip
-    # Which borderline corners a labelling explains is noise; the more corners are
-    # missed, the more the score can move by chance (et150-hard, view 2 from its true
-    # pose: 33 against 31 explained, of 112 predicted, for the wrong offset).
-    margin = max(
-        config.min_margin,
-        config.min_margin_share * counts[best],
-        config.noise_z * np.sqrt(missed[best] + 1.0),
-    )
+    # Which borderline edges a labelling shows is noise; the more edges go unseen, the
+    # more the score can move by chance.
+    unseen = support[best].edges - support[best].shown
+    margin = max(config.min_margin, config.noise_z * np.sqrt(unseen + 1.0))
     centre = pose.centre()
     prior_y = prior.centre()[1]
 
@@ -174,21 +191,17 @@ def column_verdict(
         # Shifting the design by k columns moves the camera by -k pitches along y.
         return abs(centre[1] - k * pitch - prior_y) / max(prior_sigma_m, 1e-9)
 
-    # A labelling that explains more corners than the best one is a rival whatever its
-    # score: where most true corners go unmeasured (blur, clouds), the misses dominate the
-    # score and favour a labelling that predicts few corners because it puts columns
-    # beyond the collector's end (et150-hard, view 0: 31 explained won over 42).
     rivals = [
         k for k in scores
-        if k != best and (scores[k] > scores[best] - margin or counts[k] > counts[best])
+        if k != best and scores[k] > scores[best] - margin
         and prior_off(k) - prior_off(best) < config.prior_sigmas
     ]  # fmt: skip
     if rivals:
         return ColumnVerdict(
             best, counts, True,
             f"column offset ambiguous: offsets {sorted(rivals)} score"
-            f" {[scores[k] for k in sorted(rivals)]} against {scores[best]} (corners explained"
-            f" less predicted but unexplained), and the prior ({prior_sigma_m:.1f} m) cannot"
-            " tell them apart",
+            f" {[scores[k] for k in sorted(rivals)]} against {scores[best]} (facet edges shown"
+            f" less not shown, margin {margin:.0f}), and the prior ({prior_sigma_m:.1f} m)"
+            " cannot tell them apart", scores,
         )  # fmt: skip
-    return ColumnVerdict(best, counts, False, "")
+    return ColumnVerdict(best, counts, False, "", scores)

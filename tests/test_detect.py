@@ -7,8 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from detect.preprocess import ImageReadError, read_grey
+from detect.preprocess import ImageReadError, grey_from_bytes, noise_sigma, read_grey
 from recon.cli import main
+from recon.column_check import column_pitch_m, column_verdict, shifted
 from recon.detect_image import DetectConfig, detect_image
 from scenes.config import scene_from_dict
 from scenes.scene import build_scene, corner_truth, render_image, write_scene
@@ -42,12 +43,13 @@ def _linear_config() -> DetectConfig:
     return replace(cfg, corners=replace(cfg.corners, edge_fit=fit))
 
 
-def _errors(scene, index: int, tmp_path) -> tuple[np.ndarray, int, int, str]:
+def _errors(scene, index: int, tmp_path, prior=None) -> tuple[np.ndarray, int, int, str]:
     path = tmp_path / scene.image_names[index]
     path.write_bytes(render_image(scene, index))
     linear = scene.config.conditions.shading == "flat"
+    prior = scene.prior_cam_from_world[index] if prior is None else prior
     result = detect_image(
-        path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[index],
+        path, path.name, scene.camera, scene.design, prior,
         _linear_config() if linear else DetectConfig(),
     )  # fmt: skip
     truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, index)}
@@ -66,8 +68,7 @@ def _errors(scene, index: int, tmp_path) -> tuple[np.ndarray, int, int, str]:
 def test_flat_scene_ids_exact_and_subpixel(tmp_path):
     scene = _scene()
     errs, wrong, visible, skipped = _errors(scene, 0, tmp_path)
-    if skipped:
-        pytest.skip(f"flat small scene not detected yet: {skipped}")
+    assert not skipped
     assert wrong == 0
     assert len(errs) >= 0.8 * visible
     assert np.median(errs) < 0.3
@@ -76,10 +77,28 @@ def test_flat_scene_ids_exact_and_subpixel(tmp_path):
 def test_noisy_scene_error_has_floor_and_ceiling(tmp_path):
     scene = _scene(noise=0.03, shot_noise=0.03, blur_px=1.0)
     errs, wrong, _, skipped = _errors(scene, 1, tmp_path)
-    if skipped:
-        pytest.skip(f"noisy small scene not detected yet: {skipped}")
+    assert not skipped
     assert wrong == 0
     assert 0.02 < np.median(errs) < 0.6
+
+
+@pytest.mark.parametrize("columns", [-1, 1, 2])
+def test_column_check_undoes_a_whole_column_shift(tmp_path, columns):
+    # The grid repeats along the trough: a pose off by whole column pitches draws the grid
+    # on the same image lines, and only the module's ends tell the labellings apart.
+    scene = _scene(noise=0.01, shot_noise=0.01)
+    grey = grey_from_bytes(render_image(scene, 0), "view 0")
+    pitch = column_pitch_m(scene.design)
+    pose = shifted(scene.cam_from_world[0], columns, pitch)
+    verdict = column_verdict(
+        grey.full, scene.camera, scene.design, pose, pose, 5.0, noise_sigma(grey.full),
+        corner_config=_linear_config().corners,
+    )  # fmt: skip
+    assert verdict.shift == -columns, verdict.message
+    assert not verdict.ambiguous, verdict.message
+    # The true labelling's edges are all shown; the others' are not by a column's worth.
+    true_score = verdict.scores[-columns]
+    assert all(true_score > v for k, v in verdict.scores.items() if k != -columns)
 
 
 def test_no_trough_gives_no_corners_and_a_reason(tmp_path):

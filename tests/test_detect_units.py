@@ -108,10 +108,11 @@ def test_second_look_takes_only_the_rows_asked():
             uv_px=np.full((n, 2), value), found=np.full(n, value > 0),
             sigma_px=np.full(n, value), residual_px=np.full(n, value),
             inlier_share=np.full(n, value), contrast_sigma=np.full(n, value),
-            shift_px=np.full(n, value),
+            shift_px=np.full(n, value), edge_support=np.full((n, 2), value),
         )  # fmt: skip
 
     out = _take(meas(0.0), meas(2.0), np.array([False, True, False]))
     np.testing.assert_array_equal(out.uv_px[:, 0], [0.0, 2.0, 0.0])
     np.testing.assert_array_equal(out.found, [False, True, False])
     np.testing.assert_array_equal(out.sigma_px, [0.0, 2.0, 0.0])
+    np.testing.assert_array_equal(out.edge_support[:, 1], [0.0, 2.0, 0.0])
