@@ -1,0 +1,512 @@
+"""The facet-gap lattice of one image with no pose prior: Canny, Hough lines, intersections.
+
+The reference study's second way of finding points of interest (NREL 2023): denoise and
+binarise the picture, take Canny edges, find straight lines by the Hough transform, sort
+them into the two directions of the facet grid and intersect them. Everything here is in
+pixels of the reduced image (:class:`detect.preprocess.GreyImage`); 3D and the design are
+recon's (``recon.no_prior`` labels the lattice and solves the pose).
+
+The picture is undistorted first: the gaps along the trough are straight in 3D and only
+an undistorted picture shows them straight, as the Hough transform needs. The gaps across
+the trough follow the parabola and are curved in any picture; their Hough line is a chord,
+so every crossing is measured again from the edge pixels about it (a short arc is
+straight to a fraction of a pixel).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, fields
+
+import cv2
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class HoughGridConfig:
+    """Settings of the lattice search, in pixels of the reduced image."""
+
+    blur_sigma_px: float = 1.0  # Gaussian blur before binarising (sensor noise)
+    blackhat_px: int = 7  # black-hat kernel: dark lines narrower than this are gaps
+    open_px: int = 3  # opening of the facet mask: specks of ground and noise go
+    close_px: int = 31  # closing over the widest gap: the collector's silhouette
+    min_votes_share: float = 0.04  # Hough votes, as a share of the image's long side
+    theta_step_deg: float = 0.5  # Hough angle resolution
+    max_lines: int = 300  # strongest Hough lines kept
+    max_family_spread_deg: float = 30.0  # farther from its family's direction: not a grid line
+    min_family_angle_deg: float = 30.0  # the two families' directions differ at least this
+    merge_px: float = 8.0  # lines closer (gap flanks, Hough duplicates) are one line ...
+    merge_share: float = 0.3  # ... and so are lines closer than this share of the spacing
+    band_px: float = 3.0  # edge pixels this near a line are refitted to it
+    window_share: float = 0.3  # crossing window radius, share of the local line spacing
+    window_max_px: float = 60.0  # ... at most
+    normal_tolerance_deg: float = 20.0  # edge pixels turned more from a line are not its
+    min_arm_px: int = 8  # edge pixels per line in a crossing's window, to keep the crossing
+    min_lines: int = 2  # per family, for a grid
+
+    @classmethod
+    def from_dict(cls, data: dict) -> HoughGridConfig:
+        """Give the config of a TOML table; unknown keys are errors.
+
+        Raises
+        ------
+        ValueError
+            A key that is not a field (the message names it).
+        """
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"hough grid config: unknown keys {unknown} (known: {sorted(known)})")
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class HoughGrid:
+    """The lattice of facet-gap lines found in one image.
+
+    Attributes
+    ----------
+    lines : tuple of two (n_k, 2) ndarrays
+        Per family, the lines as (rho_px, theta_rad), ``u cos(theta) + v sin(theta) = rho``
+        in undistorted reduced pixels, ordered across the family. Family 0 runs closer to
+        the image's u axis than family 1.
+    uv_px : (M, 2) ndarray
+        The crossings in raw (distorted) reduced pixels.
+    uv_undistorted_px : (M, 2) ndarray
+        The same, undistorted (the camera matrix unchanged).
+    lattice_ij : (M, 2) int ndarray
+        Index of each crossing's line in family 0 and in family 1.
+    message : str
+        Why there is no grid; empty when there is one.
+    """
+
+    lines: tuple[np.ndarray, np.ndarray]
+    uv_px: np.ndarray
+    uv_undistorted_px: np.ndarray
+    lattice_ij: np.ndarray
+    message: str = ""
+
+    @property
+    def found(self) -> bool:
+        """Tell whether a grid was found."""
+        return not self.message
+
+    def __len__(self) -> int:
+        return len(self.uv_px)
+
+
+def _no_grid(message: str) -> HoughGrid:
+    empty = np.zeros((0, 2))
+    return HoughGrid((empty, empty), empty, empty, np.zeros((0, 2), np.int64), message)
+
+
+def _undistort(
+    reduced: np.ndarray, camera_matrix: np.ndarray, dist_coeffs: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Give the picture undistorted (same camera matrix) and the mask of pixels it covers.
+
+    Returns
+    -------
+    undistorted : (h, w) uint8 ndarray
+    valid : (h, w) bool ndarray
+        Pixels whose source lies in the picture, less a margin: the fill beyond its border
+        would give Canny an edge along the border.
+    """
+    h, w = reduced.shape
+    map_u, map_v = cv2.initUndistortRectifyMap(
+        camera_matrix, dist_coeffs, None, camera_matrix, (w, h), cv2.CV_32FC1
+    )
+    undistorted = cv2.remap(reduced, map_u, map_v, cv2.INTER_LINEAR, borderValue=0)
+    inside = cv2.remap(
+        np.full((h, w), 255, np.uint8), map_u, map_v, cv2.INTER_NEAREST, borderValue=0
+    )
+    valid = cv2.erode(inside, np.ones((7, 7), np.uint8), borderType=cv2.BORDER_CONSTANT) > 0
+    return undistorted, valid
+
+
+def _robust_spread(values: np.ndarray) -> tuple[float, float]:
+    median = float(np.median(values))
+    return median, 1.4826 * float(np.median(np.abs(values - median)))
+
+
+def facet_mask(undistorted: np.ndarray, config: HoughGridConfig) -> np.ndarray:
+    """Give the binarised picture the edges are taken from: facets 255, all else 0.
+
+    Each step of the reference study's denoising is there for a reason:
+
+    - grey (the input): the gaps are dark in every colour channel; colour adds nothing.
+    - Gaussian blur: sensor noise would give Canny speckle edges in the plain mirror faces
+      and split Otsu's classes.
+    - Otsu binarisation of the blurred picture: mirrors against ground and gaps, with no
+      hand-set threshold (the mirrors' brightness depends on what they reflect).
+    - black-hat (closing minus picture) and its own Otsu level: the gaps between facets
+      are lines darker than the mirrors on both sides and often too thin (a centimetre at
+      15 m is under a reduced pixel) for the plain threshold to split the facets; black-hat
+      keeps exactly such thin dark lines and drops slow brightness changes (reflections,
+      vignetting). They are cut out of the mirror mask.
+    - morphological opening: removes specks of bright ground and noise that would give
+      short edges; it leaves the gap cuts (they are dark) as they are. A closing is not
+      used: it would fill the gaps.
+
+    Parameters
+    ----------
+    undistorted : (h, w) uint8 ndarray
+
+    Returns
+    -------
+    (h, w) uint8 ndarray
+    """
+    blurred = cv2.GaussianBlur(undistorted, (0, 0), config.blur_sigma_px)
+    _, bright = cv2.threshold(blurred, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (config.blackhat_px, config.blackhat_px))
+    blackhat = cv2.morphologyEx(blurred, cv2.MORPH_BLACKHAT, kernel)
+    level, _ = cv2.threshold(blackhat, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    # On a noisy picture Otsu splits the noise itself: the level must also clear the
+    # response's spread over the plain areas that fill most of it.
+    median, spread = _robust_spread(blackhat[::4, ::4].astype(np.float32))
+    gaps = blackhat > max(level, 3.0, median + 6.0 * spread)
+    mask = np.where(gaps, 0, bright).astype(np.uint8)
+    opening = cv2.getStructuringElement(cv2.MORPH_RECT, (config.open_px, config.open_px))
+    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, opening)
+
+
+def _centre_lines(mask: np.ndarray, valid: np.ndarray, config: HoughGridConfig) -> np.ndarray:
+    """Give the gap centre lines and the collector's outline, one pixel wide.
+
+    A gap has two flanks, and Canny on the mask gives both: the centre line is wanted.
+    The mask closed over the widest gap is the collector's silhouette: Canny on it gives
+    its outer edges (once each), and the gaps inside it, thinned, their centre lines.
+
+    Returns
+    -------
+    (h, w) uint8 ndarray
+        255 on lines inside ``valid``.
+    """
+    size = config.close_px
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    silhouette = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
+    outline = cv2.Canny(silhouette, 50, 150)
+    gaps = cv2.bitwise_and(silhouette, cv2.bitwise_not(mask))
+    lines = cv2.bitwise_or(outline, cv2.ximgproc.thinning(gaps))
+    lines[~valid] = 0
+    return lines
+
+
+def _orientation(lines: np.ndarray) -> np.ndarray:
+    """Give each pixel's line normal angle (rad, (-pi/2, pi/2]) from the structure tensor.
+
+    The tensor of the lines picture blurred gives edges and thin ridges alike the
+    direction across them (a ridge's own gradient vanishes on its crest).
+    """
+    smooth = cv2.GaussianBlur(lines.astype(np.float32), (0, 0), 1.0)
+    gu = cv2.Sobel(smooth, cv2.CV_32F, 1, 0)
+    gv = cv2.Sobel(smooth, cv2.CV_32F, 0, 1)
+    juu = cv2.GaussianBlur(gu * gu, (0, 0), 2.0)
+    jvv = cv2.GaussianBlur(gv * gv, (0, 0), 2.0)
+    juv = cv2.GaussianBlur(gu * gv, (0, 0), 2.0)
+    return 0.5 * np.arctan2(2.0 * juv, juu - jvv)
+
+
+def _hough(edges: np.ndarray, config: HoughGridConfig) -> np.ndarray:
+    """Give the strongest Hough lines, (n, 2) of (rho_px, theta_rad).
+
+    The standard (rho, theta) transform, not the probabilistic one: a gap line is cut at
+    every crossing and by occluders, and the standard transform sums all its collinear
+    pieces into one peak of the whole line; its (rho, theta) form is also what the
+    families are clustered and merged in.
+    """
+    votes = max(10, int(config.min_votes_share * max(edges.shape)))
+    found = cv2.HoughLines(edges, 1.0, np.deg2rad(config.theta_step_deg), votes)
+    if found is None:
+        return np.zeros((0, 2))
+    return found.reshape(-1, 2)[: config.max_lines].astype(np.float64)
+
+
+def _families(lines: np.ndarray, config: HoughGridConfig) -> tuple[np.ndarray, np.ndarray] | str:
+    """Split lines (n, 2) into the two directions of the grid, or say why not.
+
+    Directions are clustered on the doubled angle (a line at theta and theta + pi is the
+    same), so the grid may be turned any way in the picture; k-means with two centres
+    takes the spread perspective gives a family (its lines meet at a vanishing point).
+
+    Returns
+    -------
+    two (n_k,) int ndarrays
+        Indices of the lines of family 0 (nearer the u axis) and family 1.
+    """
+    if len(lines) < 2 * config.min_lines:
+        return f"{len(lines)} straight lines found (a grid needs {2 * config.min_lines})"
+    doubled = np.stack([np.cos(2 * lines[:, 1]), np.sin(2 * lines[:, 1])], 1).astype(np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    _, label, centres = cv2.kmeans(doubled, 2, None, criteria, 5, cv2.KMEANS_PP_CENTERS)
+    label = label.reshape(-1)
+    centre_rad = 0.5 * np.arctan2(centres[:, 1], centres[:, 0])  # normal angle, (-pi/2, pi/2]
+    between = np.rad2deg(abs(_wrap_half(centre_rad[0] - centre_rad[1])))
+    if between < config.min_family_angle_deg:
+        return f"line directions {between:.0f} deg apart: no crossing grid"
+    off = np.abs(_wrap_half(lines[:, 1] - centre_rad[label]))
+    keep = off <= np.deg2rad(config.max_family_spread_deg)
+    # Family 0 runs nearer the u axis: its normal is nearer the v axis (theta near pi/2).
+    order = np.argsort(-np.abs(np.sin(centre_rad)))
+    out = tuple(np.flatnonzero(keep & (label == k)) for k in order)
+    if min(len(f) for f in out) < config.min_lines:
+        return f"{len(out[0])} and {len(out[1])} lines in the two directions: no grid"
+    return out[0], out[1]
+
+
+def _wrap_half(angle_rad: np.ndarray | float) -> np.ndarray:
+    """Give angles wrapped to [-pi/2, pi/2) (lines: theta and theta + pi are the same)."""
+    return (np.asarray(angle_rad) + np.pi / 2) % np.pi - np.pi / 2
+
+
+def _normals(lines: np.ndarray) -> np.ndarray:
+    return np.stack([np.cos(lines[:, 1]), np.sin(lines[:, 1])], 1)
+
+
+def _oriented(lines: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Give lines (n, 2) with their normals turned to the side of ``reference`` (2,)."""
+    flip = _normals(lines) @ reference < 0
+    out = lines.copy()
+    out[flip, 0] *= -1.0
+    out[flip, 1] -= np.pi
+    return out
+
+
+def _positions(lines: np.ndarray, centre_px: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Give where lines (n, 2) cross the line through ``centre_px`` along ``normal``.
+
+    The lines of a family meet at a vanishing point; along a line across them, through
+    the grid, they come in their lattice order.
+    """
+    n = _normals(lines)
+    return (lines[:, 0] - n @ centre_px) / (n @ normal)
+
+
+def _mean_normal(lines: np.ndarray) -> np.ndarray:
+    angle = 0.5 * np.arctan2(np.sin(2 * lines[:, 1]).sum(), np.cos(2 * lines[:, 1]).sum())
+    return np.array([np.cos(angle), np.sin(angle)])
+
+
+def _cluster(positions_px: np.ndarray, config: HoughGridConfig) -> np.ndarray:
+    """Give a cluster label per sorted position (n,): one per gap line.
+
+    A gap has two flanks and the Hough transform gives each a few neighbouring peaks; a
+    curved gap gives peaks along its arc. Consecutive lines closer than ``merge_px``, or
+    than ``merge_share`` of the lattice spacing (the median of the larger steps), are one.
+    """
+    steps = np.diff(positions_px)
+    large = steps[steps > config.merge_px]
+    spacing = float(np.median(large)) if len(large) else 0.0
+    split = steps > max(config.merge_px, config.merge_share * spacing)
+    return np.concatenate([[0], np.cumsum(split)])
+
+
+def _distance(lines: np.ndarray, uv_px: np.ndarray) -> np.ndarray:
+    """Give the distance (m, n) from each point (m, 2) to each line (n, 2)."""
+    return np.abs(uv_px @ _normals(lines).T - lines[:, 0])
+
+
+def _refit(
+    members: np.ndarray, edge_uv_px: np.ndarray, edge_normal_rad: np.ndarray,
+    config: HoughGridConfig,
+) -> np.ndarray | None:  # fmt: skip
+    """Give one line (rho_px, theta_rad) fitted to the edge pixels of a cluster's lines.
+
+    The pixels of both flanks of a gap are fitted together: their line is the gap's
+    centre line. Pixels turned away from the cluster's direction (crossing gaps) are not.
+    """
+    near = (_distance(members, edge_uv_px) <= config.band_px).any(axis=1)
+    mean = _mean_normal(members)
+    turn = np.abs(_wrap_half(edge_normal_rad - np.arctan2(mean[1], mean[0])))
+    near &= turn <= np.deg2rad(config.normal_tolerance_deg)
+    if near.sum() < 2 * config.min_arm_px:
+        return None
+    vu, vv, u0, v0 = cv2.fitLine(
+        edge_uv_px[near].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01
+    ).reshape(-1)
+    normal = np.array([-vv, vu], float)
+    if normal @ mean < 0:
+        normal = -normal
+    return np.array([normal @ np.array([u0, v0]), np.arctan2(normal[1], normal[0])])
+
+
+def _family_lines(
+    lines: np.ndarray, edge_uv_px: np.ndarray, edge_normal_rad: np.ndarray,
+    config: HoughGridConfig,
+) -> np.ndarray:  # fmt: skip
+    """Give a family's gap centre lines (k, 2), duplicates merged, ordered across it."""
+    normal = _mean_normal(lines)
+    lines = _oriented(lines, normal)
+    centre = edge_uv_px.mean(axis=0)
+    pos = _positions(lines, centre, normal)
+    order = np.argsort(pos)
+    label = _cluster(pos[order], config)
+    out = []
+    for k in range(label[-1] + 1):
+        fitted = _refit(lines[order][label == k], edge_uv_px, edge_normal_rad, config)
+        if fitted is not None:
+            out.append(fitted)
+    if not out:
+        return np.zeros((0, 2))
+    merged = _oriented(np.array(out), normal)
+    return merged[np.argsort(_positions(merged, centre, normal))]
+
+
+def _cross(line_a: np.ndarray, line_b: np.ndarray) -> np.ndarray:
+    """Give the crossing points (n, m, 2) of every line of (n, 2) with every line of (m, 2)."""
+    na, nb = _normals(line_a), _normals(line_b)
+    det = na[:, None, 0] * nb[None, :, 1] - na[:, None, 1] * nb[None, :, 0]
+    det = np.where(np.abs(det) < 1e-9, 1e-9, det)
+    ra, rb = line_a[:, None, 0], line_b[None, :, 0]
+    u = (ra * nb[None, :, 1] - rb * na[:, None, 1]) / det
+    v = (rb * na[:, None, 0] - ra * nb[None, :, 0]) / det
+    return np.stack([u, v], axis=-1)
+
+
+def _spacing(points_px: np.ndarray) -> np.ndarray:
+    """Give, per crossing of an (n, m, 2) lattice, the distance to its nearest neighbour
+    along either family (the lattice is locally this fine), shape (n, m)."""
+    big = np.full(points_px.shape[:2], np.inf)
+    for axis in (0, 1):
+        step = np.linalg.norm(np.diff(points_px, axis=axis), axis=-1)
+        lo = [slice(None)] * 2
+        hi = [slice(None)] * 2
+        lo[axis], hi[axis] = slice(1, None), slice(None, -1)
+        big[tuple(lo)] = np.minimum(big[tuple(lo)], step)
+        big[tuple(hi)] = np.minimum(big[tuple(hi)], step)
+    return big
+
+
+def _local_line(
+    uv_px: np.ndarray, normal_rad: np.ndarray, line: np.ndarray, config: HoughGridConfig
+) -> np.ndarray | None:
+    """Give the line (rho_px, theta_rad) fitted to a window's pixels (k, 2) of one line's
+    direction, or None when too few."""
+    turn = np.abs(_wrap_half(normal_rad - line[1]))
+    mine = turn <= np.deg2rad(config.normal_tolerance_deg)
+    if mine.sum() < config.min_arm_px:
+        return None
+    vu, vv, u0, v0 = cv2.fitLine(
+        uv_px[mine].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01
+    ).reshape(-1)
+    normal = np.array([-vv, vu], float)
+    return np.array([normal @ np.array([u0, v0]), np.arctan2(normal[1], normal[0])])
+
+
+def _refine_crossing(
+    start_px: np.ndarray, radius_px: float, lines: tuple[np.ndarray, np.ndarray],
+    edges: np.ndarray, normal_rad: np.ndarray, config: HoughGridConfig,
+) -> np.ndarray | None:  # fmt: skip
+    """Give a crossing measured from the edge pixels within ``radius_px`` of ``start_px``.
+
+    In so small a window the two gaps are straight (the arc across the trough too), and
+    the pixels of each are told apart by their edge direction. None when either line has
+    too few pixels there: the lines do not cross on the grid.
+    """
+    h, w = edges.shape
+    point = start_px
+    for _ in range(2):
+        u0, v0 = (int(np.floor(c - radius_px)) for c in point)
+        u1, v1 = (int(np.ceil(c + radius_px)) + 1 for c in point)
+        u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, w), min(v1, h)
+        if u1 <= u0 or v1 <= v0:
+            return None
+        vv, uu = np.nonzero(edges[v0:v1, u0:u1])
+        uv = np.stack([uu + u0, vv + v0], 1).astype(np.float64)
+        inside = np.linalg.norm(uv - point, axis=1) <= radius_px
+        uv, ang = uv[inside], normal_rad[vv[inside] + v0, uu[inside] + u0]
+        local = [_local_line(uv, ang, line, config) for line in lines]
+        if local[0] is None or local[1] is None:
+            return None
+        new = _cross(local[0][None], local[1][None])[0, 0]
+        if np.linalg.norm(new - start_px) > radius_px:
+            return None
+        point = new
+    return point
+
+
+def _crossings(
+    lines: tuple[np.ndarray, np.ndarray], edges: np.ndarray, normal_rad: np.ndarray,
+    valid: np.ndarray, config: HoughGridConfig,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Give the crossings on the grid, (M, 2) undistorted px, and their lattice ids (M, 2)."""
+    coarse = _cross(*lines)
+    radius = np.minimum(config.window_share * _spacing(coarse), config.window_max_px)
+    h, w = edges.shape
+    uv, ij = [], []
+    for i, j in np.ndindex(coarse.shape[:2]):
+        start = coarse[i, j]
+        if not (0 <= start[0] < w and 0 <= start[1] < h) or not valid[int(start[1]), int(start[0])]:
+            continue
+        point = _refine_crossing(
+            start, float(radius[i, j]), (lines[0][i], lines[1][j]), edges, normal_rad, config
+        )
+        if point is not None:
+            uv.append(point)
+            ij.append((i, j))
+    return np.array(uv, float).reshape(-1, 2), np.array(ij, np.int64).reshape(-1, 2)
+
+
+def _distort(
+    uv_undistorted_px: np.ndarray, camera_matrix: np.ndarray, dist_coeffs: np.ndarray
+) -> np.ndarray:
+    """Give raw pixels (M, 2) of undistorted ones (M, 2) (same camera matrix)."""
+    if len(uv_undistorted_px) == 0:
+        return uv_undistorted_px.copy()
+    xy = cv2.undistortPoints(  # with no distortion: pixels to normalised coordinates
+        uv_undistorted_px.reshape(-1, 1, 2), camera_matrix, None
+    ).reshape(-1, 2)
+    rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    uv, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), camera_matrix, dist_coeffs)
+    return uv.reshape(-1, 2)
+
+
+def find_grid(
+    reduced: np.ndarray,
+    camera_matrix: np.ndarray,
+    dist_coeffs: np.ndarray,
+    config: HoughGridConfig = HoughGridConfig(),
+) -> HoughGrid:
+    """Give the facet-gap lattice of a picture: its two line families and their crossings.
+
+    Parameters
+    ----------
+    reduced : (h, w) uint8 ndarray
+        The grey picture reduced for the coarse search (``GreyImage.reduced``).
+    camera_matrix : (3, 3) ndarray
+        Of the reduced picture (full-resolution one scaled: ``u_r = (u + 0.5) f - 0.5``).
+    dist_coeffs : (5,) ndarray
+        OpenCV's (k1, k2, p1, p2, k3).
+    config : HoughGridConfig
+
+    Returns
+    -------
+    HoughGrid
+        With a message saying why, and nothing in it, when no grid is found.
+    """
+    reduced = np.asarray(reduced)
+    if reduced.ndim != 2 or reduced.dtype != np.uint8:
+        raise ValueError(f"expected an (h, w) uint8 picture, got {reduced.shape} {reduced.dtype}")
+    camera_matrix = np.asarray(camera_matrix, np.float64).reshape(3, 3)
+    dist_coeffs = np.asarray(dist_coeffs, np.float64).reshape(-1)
+    undistorted, valid = _undistort(reduced, camera_matrix, dist_coeffs)
+    edges = _centre_lines(facet_mask(undistorted, config), valid, config)
+    normal_rad = _orientation(edges)
+    raw_lines = _hough(edges, config)
+    families = _families(raw_lines, config)
+    if isinstance(families, str):
+        return _no_grid(f"no facet grid: {families}")
+    ev, eu = np.nonzero(edges)
+    edge_uv = np.stack([eu, ev], 1).astype(np.float64)
+    edge_normal = normal_rad[ev, eu]
+    lines = tuple(_family_lines(raw_lines[f], edge_uv, edge_normal, config) for f in families)
+    if min(len(f) for f in lines) < config.min_lines:
+        return _no_grid(f"no facet grid: {len(lines[0])} and {len(lines[1])} gap lines")
+    uv_und, ij = _crossings((lines[0], lines[1]), edges, normal_rad, valid, config)
+    if len(uv_und) == 0:
+        return _no_grid("no facet grid: the gap lines do not cross on edges")
+    log.debug("hough grid: %d x %d lines, %d crossings", len(lines[0]), len(lines[1]), len(ij))
+    uv = _distort(uv_und, camera_matrix, dist_coeffs)
+    return HoughGrid((lines[0], lines[1]), uv, uv_und, ij)
