@@ -51,14 +51,48 @@ class CoarsePose:
     message: str = ""
 
 
-def _sample(dist: np.ndarray, uv: np.ndarray, cap: float) -> np.ndarray:
-    h, w = dist.shape
-    inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
-    out = np.full(len(uv), cap, np.float64)
-    if inside.any():
-        m = uv[inside].astype(np.float32).reshape(1, -1, 2)
-        out[inside] = cv2.remap(dist, m[..., 0], m[..., 1], cv2.INTER_LINEAR).reshape(-1)
-    return out
+@dataclass(frozen=True)
+class _DistanceMap:
+    """A capped distance map with its gradient, stacked so that one remap samples both.
+
+    Attributes
+    ----------
+    stack : (h, w, 3) float32 ndarray
+        Distance (px, at most ``cap_px``), and its derivatives along u and v (px per px).
+    cap_px : float
+        What a point outside the picture pays.
+    """
+
+    stack: np.ndarray
+    cap_px: float
+
+    @classmethod
+    def of(cls, dist: np.ndarray, cap_px: float) -> _DistanceMap:
+        """Give the map of ``dist`` (h, w) capped at ``cap_px``."""
+        capped = np.minimum(dist, np.float32(cap_px))
+        # Central differences: bilinear sampling of them is the slope the least squares
+        # sees between pixel centres, to within the map's own staircase.
+        du = cv2.Sobel(capped, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
+        dv = cv2.Sobel(capped, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+        return cls(cv2.merge([capped, du, dv]), float(cap_px))
+
+    def sample(self, uv_px: np.ndarray) -> np.ndarray:
+        """Give distance and gradient at pixels ``uv_px`` (N, 2), shape (N, 3); points
+        outside the picture get the cap and no slope."""
+        h, w = self.stack.shape[:2]
+        inside = _inside(uv_px, w, h)
+        out = np.zeros((len(uv_px), 3), np.float64)
+        out[:, 0] = self.cap_px
+        if inside.any():
+            m = uv_px[inside].astype(np.float32).reshape(1, -1, 2)
+            out[inside] = cv2.remap(self.stack, m[..., 0], m[..., 1], cv2.INTER_LINEAR)[0]
+        return out
+
+
+def _inside(uv_px: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Tell which pixels (N, 2) fall in a (h, w) picture, shape (N,) bool."""
+    u, v = uv_px[:, 0], uv_px[:, 1]
+    return (u >= 0) & (v >= 0) & (u <= w - 1) & (v <= h - 1)
 
 
 @functools.lru_cache(maxsize=16)
@@ -74,56 +108,103 @@ def _project(camera: Camera, pose: Rigid3, points: np.ndarray, reach: float = 1.
     ``reach`` > 1 keeps points just beyond the picture (a search that moves the model must
     see them) while staying clear of the radius where the lens model folds back.
     """
-    cam = pose.apply(points)
-    z = cam[:, 2]
+    return _project_cam(camera, pose.apply(points), reach)
+
+
+def _project_cam(camera: Camera, points_cam: np.ndarray, reach: float = 1.0) -> np.ndarray:
+    """Give the pixels (N, 2) of camera-frame points (N, 3), as :func:`_project`."""
+    z = points_cam[:, 2]
     front = z > 1e-9
-    radius = np.hypot(cam[:, 0], cam[:, 1]) / np.where(front, z, 1.0)
-    limit = _radius_limit(camera, reach)
-    ok = front & (radius <= limit)
-    uv = np.full((len(points), 2), -1e6)
-    uv[ok] = camera.project(cam[ok])
+    radius = np.hypot(points_cam[:, 0], points_cam[:, 1]) / np.where(front, z, 1.0)
+    ok = front & (radius <= _radius_limit(camera, reach))
+    uv = np.full((len(points_cam), 2), -1e6)
+    uv[ok] = camera.project(points_cam[ok])
     return uv
 
 
+def _pixel_jacobian(camera: Camera, points_cam: np.ndarray) -> np.ndarray:
+    """Give d(pixel)/d(camera-frame point) of points in front, shape (N, 2, 3)."""
+    x, y, z = points_cam[:, 0], points_cam[:, 1], points_cam[:, 2]
+    xy = np.stack([x / z, y / z], axis=1)
+    # d(x/z, y/z)/d(X, Y, Z), then the lens (Camera's own derivative of its distortion).
+    d_norm = np.zeros((len(z), 2, 3))
+    d_norm[:, 0, 0] = d_norm[:, 1, 1] = 1.0 / z
+    d_norm[:, :, 2] = -xy / z[:, None]
+    d_dist = camera._distort_jacobian(xy) * np.array([camera.fx, camera.fy])[None, :, None]
+    return d_dist @ d_norm
+
+
+def _left_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """Give SO(3)'s left Jacobian (3, 3): exp(w + d) = exp(J d) exp(w) to first order."""
+    theta = float(np.linalg.norm(rotvec))
+    k = np.array(
+        [[0.0, -rotvec[2], rotvec[1]], [rotvec[2], 0.0, -rotvec[0]], [-rotvec[1], rotvec[0], 0.0]]
+    )
+    if theta < 1e-6:
+        return np.eye(3) + 0.5 * k
+    return (
+        np.eye(3)
+        + (1.0 - np.cos(theta)) / theta**2 * k
+        + (theta - np.sin(theta)) / theta**3 * (k @ k)
+    )
+
+
+def _residual_jacobian(
+    camera: Camera, points_cam: np.ndarray, dmap: _DistanceMap, x: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Give the capped distances (N,) of camera-frame points (N, 3) moved by the update
+    ``x`` (rotation vector, rad; translation, m; applied in the camera frame), and their
+    derivatives with respect to ``x``, shape (N, 6)."""
+    turned = points_cam @ Rigid3.from_rotvec(x[:3], np.zeros(3)).rotation.T
+    moved = turned + x[3:]
+    uv = _project_cam(camera, moved)
+    sampled = dmap.sample(uv)
+    jac = np.zeros((len(moved), 6))
+    seen = uv[:, 0] > -1e5
+    if seen.any():
+        # Chain rule: map slope (px/px) . pixel Jacobian (px/m) . point Jacobian (m/update);
+        # a rotation d moves a point p by -[p]x J d, so its row is (p x g) J.
+        grad_cam = np.einsum("ni,nij->nj", sampled[seen, 1:], _pixel_jacobian(camera, moved[seen]))
+        jac[seen, :3] = np.cross(turned[seen], grad_cam) @ _left_jacobian(x[:3])
+        jac[seen, 3:] = grad_cam
+    return sampled[:, 0], jac
+
+
 def _refine(
-    camera: Camera, pose: Rigid3, points: np.ndarray, dist: np.ndarray, cap: float
+    camera: Camera, pose: Rigid3, points: np.ndarray, dmap: _DistanceMap
 ) -> tuple[Rigid3, float]:
+    """Give ``pose`` moved to bring its model points onto the map's features, with
+    :func:`_score`'s cost; the update's Jacobian is analytic (the map's slope chained
+    with the projection's)."""
     # Only the points inside the picture at the start are fitted. Points that enter it
     # later would pay less than the cap on any clutter, and the fit would shrink the
     # model (raise the camera) to gather them; points far out of view cost time only.
-    uv0 = _project(camera, pose, points)
-    h, w = dist.shape
-    inside = (uv0[:, 0] >= 0) & (uv0[:, 1] >= 0) & (uv0[:, 0] <= w - 1) & (uv0[:, 1] <= h - 1)
-    all_points = points
-    if inside.sum() >= 20:
-        points = points[inside]
-
-    def apply(x: np.ndarray) -> Rigid3:
-        return Rigid3.from_rotvec(x[:3], x[3:]) * pose
-
-    def residual(x: np.ndarray) -> np.ndarray:
-        return _sample(dist, _project(camera, apply(x), points), cap)
-
+    h, w = dmap.stack.shape[:2]
+    inside = _inside(_project(camera, pose, points), w, h)
+    fitted = points[inside] if inside.sum() >= 20 else points
+    points_cam = pose.apply(fitted)
     res = least_squares(
-        residual, np.zeros(6), method="trf", loss="soft_l1", f_scale=cap / 6.0,
-        x_scale=np.r_[np.full(3, 1e-3), np.full(3, 1e-2)], diff_step=1e-4, max_nfev=60,
+        lambda x: _residual_jacobian(camera, points_cam, dmap, x)[0], np.zeros(6),
+        jac=lambda x: _residual_jacobian(camera, points_cam, dmap, x)[1],
+        method="trf", loss="soft_l1", f_scale=dmap.cap_px / 6.0,
+        x_scale=np.r_[np.full(3, 1e-3), np.full(3, 1e-2)], max_nfev=60,
     )  # fmt: skip
-    out = apply(res.x)
-    return out, _score(camera, out, all_points, dist, cap)
+    out = Rigid3.from_rotvec(res.x[:3], res.x[3:]) * pose
+    return out, _score(camera, out, points, dmap)
 
 
-def _score(camera: Camera, pose: Rigid3, points: np.ndarray, dist: np.ndarray, cap: float) -> float:
+def _score(camera: Camera, pose: Rigid3, points: np.ndarray, dmap: _DistanceMap) -> float:
     """Give the mean capped distance (px) of the model points inside the picture.
 
     Points outside are not scored, as in the translation search, so poses that show
     different parts of a long collector compare fairly.
     """
     uv = _project(camera, pose, points)
-    h, w = dist.shape
-    inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
+    h, w = dmap.stack.shape[:2]
+    inside = _inside(uv, w, h)
     if inside.sum() < 20:
         return float("inf")
-    return float(np.mean(_sample(dist, uv[inside], cap)))
+    return float(np.mean(dmap.sample(uv[inside])[:, 0]))
 
 
 def _box_count(
@@ -259,7 +340,8 @@ def coarse_pose(
     half = cv2.resize(dist, None, fx=sf, fy=sf, interpolation=cv2.INTER_AREA) * sf
     cam_h = camera.scaled(factor * sf)
     cap_h = config.wide_cap_px * sf
-    narrow = np.minimum(dist, np.float32(config.cap_px))
+    wide = _DistanceMap.of(dist, config.wide_cap_px)
+    narrow = _DistanceMap.of(dist, config.cap_px)
     best: tuple[Rigid3, float] | None = None
     # The prior as it is first; starts moved across the trough only when none fits (the
     # rim's parallax against the vertex grows with the GNSS error across it: et150-lawnmower
@@ -282,8 +364,8 @@ def coarse_pose(
                 if reading >= len(candidates):
                     continue
                 start = candidates[reading]
-                pose, _ = _refine(cam_r, start, points, dist, config.wide_cap_px)
-                pose, cost = _refine(cam_r, pose, points, narrow, config.cap_px)
+                pose, _ = _refine(cam_r, start, points, wide)
+                pose, cost = _refine(cam_r, pose, points, narrow)
                 if best is None or cost < best[1]:
                     best = (pose, cost)
     if best is None:
