@@ -1,0 +1,402 @@
+"""A camera pose with no prior: the Hough lattice of the gaps labelled against the design.
+
+The reference study's second method (NREL 2023): the facet-gap lines and their crossings
+(detect.hough_grid) are labelled with the design's gap lines, and PnP on the labelled
+crossings gives the pose from which the prediction pipeline (recon.predict) takes over.
+
+Every labelling the design allows is tried: which image family runs along the trough
+(constant x: the row boundaries) and which across it (constant y: the column boundaries),
+each family's direction, and its offset within the design's lines. Each gives a pose
+(SQPnP); the pose reprojects every design crossing, takes the image crossings it
+explains, and is fitted again to them. The labelling that explains the most crossings
+and predicts the fewest that are not there wins.
+
+Two ambiguities are in the grid itself. A half turn of the collector about its centre
+gives the same picture of a symmetric design, and a labelling shifted by whole columns
+fits a partial view of a long collector as well as the true one. With no prior they are
+settled by convention: the camera is put on the +x side of the trough, and the lowest
+column in view is the lowest the design allows. ``labelled_within_image`` and the message
+say when that happened; when both ends of the collector are in view, the shifted
+labellings predict crossings on the ground and the columns are determined.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from dataclasses import dataclass, field, fields
+
+import cv2
+import numpy as np
+
+from detect.hough_grid import HoughGrid, HoughGridConfig, find_grid
+from detect.preprocess import GreyImage
+from recon.camera import Camera
+from recon.design import TroughDesign
+from recon.transforms import Rigid3
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class NoPriorConfig:
+    """Settings of the pose search with no prior (pixels of the reduced image)."""
+
+    grid: HoughGridConfig = field(default_factory=HoughGridConfig)
+    # Design gaps narrower than this are one line in the picture, at their centre (a
+    # module gap of 0.31 m is a score of reduced pixels from 15 m; the Hough search closes
+    # gaps up to its close_px).
+    merge_gap_m: float = 0.5
+    match_px: float = 3.0  # a crossing this near a design crossing's reprojection is it
+    missing_weight: float = 0.5  # score lost per predicted crossing not found
+    border_px: float = 8.0  # predicted crossings nearer the picture's border are not missed
+    min_points: int = 6  # labelled crossings for a pose
+    max_rms_px: float = 1.5  # worse fits are not trusted
+    min_facing_share: float = 0.8  # of the crossings seen from the mirror side
+    tie_margin: float = 1.0  # labellings scoring within this of the best are as good
+    refits: int = 3  # reassociate-and-refit rounds per labelling
+
+    @classmethod
+    def from_dict(cls, data: dict) -> NoPriorConfig:
+        """Give the config of a TOML table (``[grid]`` a sub-table); unknown keys are errors.
+
+        Raises
+        ------
+        ValueError
+            A key that is not a field (the message names it).
+        """
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"no-prior config: unknown keys {unknown} (known: {sorted(known)})")
+        data = dict(data)
+        if "grid" in data:
+            data["grid"] = HoughGridConfig.from_dict(data["grid"])
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class NoPriorPose:
+    """The pose found with no prior, or why there is none.
+
+    Attributes
+    ----------
+    pose : Rigid3 or None
+        ``cam_from_world`` (trough frame) of the full-resolution camera.
+    message : str
+        What was found and how it was labelled, or why nothing was.
+    labelled_within_image : bool
+        The column labelling is a convention (lowest column in view = lowest the design
+        allows), not determined by the picture.
+    half_turn_by_convention : bool
+        The half-turned labelling fits as well; the camera was put on the +x side.
+    rms_px : float
+        Reprojection RMS of the labelled crossings, full-resolution pixels.
+    points_world : (N, 3) ndarray
+        The labelled gap crossings, trough frame (m).
+    uv_px : (N, 2) ndarray
+        Their measured raw pixels, full resolution.
+    grid : HoughGrid
+        The lattice found (reduced pixels).
+    """
+
+    pose: Rigid3 | None
+    message: str
+    labelled_within_image: bool = False
+    half_turn_by_convention: bool = False
+    rms_px: float = float("nan")
+    points_world: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    uv_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    grid: HoughGrid | None = None
+
+
+@dataclass(frozen=True)
+class DesignLattice:
+    """The design's gap lines and their crossings.
+
+    Attributes
+    ----------
+    x_m, z_m : (Bx,) ndarray
+        Lines along the trough (row boundaries): mean x and surface z of the facet edges
+        that meet there (both sides of a gap, one at the outer edges).
+    y_m : (By,) ndarray
+        Lines across it (column boundaries).
+    """
+
+    x_m: np.ndarray
+    z_m: np.ndarray
+    y_m: np.ndarray
+
+    def points(self, ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+        """Give the crossings (N, 3) of lines ``ix`` (N,) and ``iy`` (N,): the midpoint of
+        the facet corners about each."""
+        return np.stack([self.x_m[ix], self.y_m[iy], self.z_m[ix]], axis=1)
+
+    def all_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """Give every crossing (Bx By, 3) and its line indices (Bx By, 2)."""
+        ij = np.array(list(itertools.product(range(len(self.x_m)), range(len(self.y_m)))))
+        return self.points(ij[:, 0], ij[:, 1]), ij
+
+
+def _boundaries(edges_m: np.ndarray, merge_gap_m: float) -> list[np.ndarray]:
+    """Give the facet edge coordinates that meet at each gap line, along one axis."""
+    out = [[edges_m[0, 0]]]
+    for end, start in zip(edges_m[:-1, 1], edges_m[1:, 0], strict=True):
+        # A narrow gap is one line at its centre; a wide one (between modules) two.
+        out += [[end, start]] if start - end < merge_gap_m else [[end], [start]]
+    out.append([edges_m[-1, 1]])
+    return [np.array(b) for b in out]
+
+
+def design_lattice(design: TroughDesign, merge_gap_m: float) -> DesignLattice:
+    """Give the design's gap lines (narrow gaps one line at their centre)."""
+    xs = _boundaries(design.x_edges_m, merge_gap_m)
+    ys = _boundaries(design.y_edges_m, merge_gap_m)
+    return DesignLattice(
+        np.array([b.mean() for b in xs]),
+        np.array([design.surface_z(b).mean() for b in xs]),
+        np.array([b.mean() for b in ys]),
+    )
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """One labelling's pose and the crossings it explains."""
+
+    score: float
+    rms_px: float
+    pose: Rigid3  # cam_from_world, normalised camera
+    obs: np.ndarray  # (N,) indices of the image crossings explained
+    design_ij: np.ndarray  # (N, 2) their design line indices
+
+
+def _labels(n_lines: int, n_design: int, offset: int, reverse: bool) -> np.ndarray:
+    """Give the design line of every image line (n_lines,), -1 outside the design."""
+    order = np.arange(n_lines)[::-1] if reverse else np.arange(n_lines)
+    index = offset + order
+    return np.where((index >= 0) & (index < n_design), index, -1)
+
+
+def _offsets(n_lines: int, n_design: int) -> range:
+    """Give the offsets that label all the image lines but one, or all the design's."""
+    need = max(2, min(n_lines, n_design) - 1)
+    return range(need - n_lines, n_design - need + 1)
+
+
+def _solve(points_world: np.ndarray, xy_norm: np.ndarray, start: Rigid3 | None) -> Rigid3 | None:
+    """Give ``cam_from_world`` of normalised image points (N, 2) of points (N, 3)."""
+    obj = np.ascontiguousarray(points_world, np.float64).reshape(-1, 1, 3)
+    img = np.ascontiguousarray(xy_norm, np.float64).reshape(-1, 1, 2)
+    eye = np.eye(3)
+    if start is None:
+        ok, rvec, tvec = cv2.solvePnP(obj, img, eye, None, flags=cv2.SOLVEPNP_SQPNP)
+    else:
+        rvec, tvec = start.rotvec().reshape(3, 1), start.translation.reshape(3, 1).copy()
+        ok, rvec, tvec = cv2.solvePnP(
+            obj, img, eye, None, rvec, tvec, True, flags=cv2.SOLVEPNP_ITERATIVE
+        )
+    return Rigid3.from_rotvec(rvec.reshape(3), tvec.reshape(3)) if ok else None
+
+
+class _Scorer:
+    """Scores a pose by the image crossings it explains and the ones it predicts wrongly."""
+
+    def __init__(
+        self, grid: HoughGrid, camera_r: Camera, design: TroughDesign, lattice: DesignLattice,
+        config: NoPriorConfig,
+    ) -> None:  # fmt: skip
+        self.camera_r = camera_r
+        self.design = design
+        self.config = config
+        self.obs_px = grid.uv_undistorted_px
+        self.points_world, self.design_ij = lattice.all_points()
+        self.fov = camera_r.max_normalised_radius()
+
+    def _project(self, pose: Rigid3) -> tuple[np.ndarray, np.ndarray]:
+        """Give the design crossings in undistorted reduced px (n, 2) and which show."""
+        cam = pose.apply(self.points_world)
+        front = cam[:, 2] > 1e-6
+        xy = cam[:, :2] / np.where(front, cam[:, 2], 1.0)[:, None]
+        c = self.camera_r
+        uv = np.stack([c.fx * xy[:, 0] + c.cx, c.fy * xy[:, 1] + c.cy], axis=1)
+        shows = front & (np.linalg.norm(xy, axis=1) <= self.fov)
+        normal = self.design.surface_normal(self.points_world[:, 0])
+        facing = np.einsum("ij,ij->i", normal, pose.centre() - self.points_world) > 0
+        return uv, shows & facing
+
+    def fit(self, pose: Rigid3) -> _Fit | None:
+        """Give the pose refitted to the crossings it explains, and its score."""
+        cfg = self.config
+        for _ in range(cfg.refits):
+            uv, shows = self._project(pose)
+            obs, des = self._match(uv, shows)
+            if len(obs) < cfg.min_points:
+                return None
+            xy = self.normalised(self.obs_px[obs])
+            new = _solve(self.points_world[des], xy, pose)
+            if new is None:
+                return None
+            pose = new
+        uv, shows = self._project(pose)
+        obs, des = self._match(uv, shows)
+        if len(obs) < cfg.min_points or not self._sane(pose, des):
+            return None
+        rms = float(np.sqrt(np.mean(np.sum((uv[des] - self.obs_px[obs]) ** 2, axis=1))))
+        missing = self._missing(uv, shows, des)
+        score = len(obs) - cfg.missing_weight * missing
+        return _Fit(score, rms, pose, obs, self.design_ij[des])
+
+    def normalised(self, uv_px: np.ndarray) -> np.ndarray:
+        """Give normalised coordinates (N, 2) of undistorted reduced pixels (N, 2)."""
+        c = self.camera_r
+        return np.stack([(uv_px[:, 0] - c.cx) / c.fx, (uv_px[:, 1] - c.cy) / c.fy], axis=1)
+
+    def _match(self, uv: np.ndarray, shows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Give mutually nearest (image crossing, design crossing) pairs within match_px."""
+        cand = np.flatnonzero(shows)
+        if len(cand) == 0 or len(self.obs_px) == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        d = np.linalg.norm(self.obs_px[:, None, :] - uv[cand][None, :, :], axis=2)
+        near_des = np.argmin(d, axis=1)
+        near_obs = np.argmin(d, axis=0)
+        obs = np.arange(len(self.obs_px))
+        mutual = (near_obs[near_des] == obs) & (d[obs, near_des] <= self.config.match_px)
+        return obs[mutual], cand[near_des[mutual]]
+
+    def _missing(self, uv: np.ndarray, shows: np.ndarray, matched: np.ndarray) -> int:
+        """Give how many design crossings the pose puts well inside the picture unfound."""
+        inside = shows & self.camera_r.without_distortion().in_image(uv, self.config.border_px)
+        inside[matched] = False
+        return int(inside.sum())
+
+    def _sane(self, pose: Rigid3, des: np.ndarray) -> bool:
+        """Tell whether the camera sees the matched crossings from the mirror side."""
+        pts = self.points_world[des]
+        normal = self.design.surface_normal(pts[:, 0])
+        facing = np.einsum("ij,ij->i", normal, pose.centre() - pts) > 0
+        return facing.mean() >= self.config.min_facing_share
+
+
+def _hypotheses(grid: HoughGrid, lattice: DesignLattice) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Give every labelling of the image crossings the design allows: per labelling the
+    image crossings labelled (N,) and their design line indices (N, 2)."""
+    n = (len(grid.lines[0]), len(grid.lines[1]))
+    n_design = (len(lattice.x_m), len(lattice.y_m))
+    out = []
+    for along in (0, 1):  # the image family of the lines along the trough (constant x)
+        fam = (along, 1 - along)
+        for rev in itertools.product((False, True), repeat=2):
+            for off in itertools.product(*(_offsets(n[f], n_design[k]) for k, f in enumerate(fam))):
+                labels = [_labels(n[f], n_design[k], off[k], rev[k]) for k, f in enumerate(fam)]
+                ix = labels[0][grid.lattice_ij[:, fam[0]]]
+                iy = labels[1][grid.lattice_ij[:, fam[1]]]
+                keep = np.flatnonzero((ix >= 0) & (iy >= 0))
+                out.append((keep, np.stack([ix[keep], iy[keep]], axis=1)))
+    return out
+
+
+def _candidates(
+    grid: HoughGrid, scorer: _Scorer, lattice: DesignLattice, config: NoPriorConfig
+) -> list[_Fit]:
+    """Give the fit of every labelling with enough crossings, best first, one per pose."""
+    xy = scorer.normalised(grid.uv_undistorted_px)
+    fits: dict[tuple, _Fit] = {}
+    for obs, ij in _hypotheses(grid, lattice):
+        if len(obs) < config.min_points:
+            continue
+        pose = _solve(lattice.points(ij[:, 0], ij[:, 1]), xy[obs], None)
+        if pose is None:
+            continue
+        fit = scorer.fit(pose)
+        if fit is None or fit.rms_px > config.max_rms_px:
+            continue
+        key = (tuple(fit.obs), tuple(map(tuple, fit.design_ij)))
+        if key not in fits or fit.rms_px < fits[key].rms_px:
+            fits[key] = fit
+    return sorted(fits.values(), key=lambda f: (-f.score, f.rms_px))
+
+
+def _convention(fit: _Fit) -> tuple[bool, int]:
+    """Give the sort key of the conventional labelling: camera on the +x side, then the
+    lowest columns."""
+    return bool(fit.pose.centre()[0] < 0), int(fit.design_ij[:, 1].min())
+
+
+def _refine_full(
+    camera: Camera, points_world: np.ndarray, uv_px: np.ndarray, pose: Rigid3
+) -> tuple[Rigid3, float]:
+    """Give the pose refitted in full-resolution raw pixels (with distortion), and its RMS."""
+    obj = np.ascontiguousarray(points_world, np.float64).reshape(-1, 1, 3)
+    img = np.ascontiguousarray(uv_px, np.float64).reshape(-1, 1, 2)
+    rvec, tvec = pose.rotvec().reshape(3, 1), pose.translation.reshape(3, 1).copy()
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.matrix(), camera.dist_coeffs(), rvec, tvec)
+    out = Rigid3.from_rotvec(rvec.reshape(3), tvec.reshape(3))
+    rms = float(np.sqrt(np.mean(np.sum((camera.project_world(points_world, out) - uv_px) ** 2, 1))))
+    return out, rms
+
+
+def pose_without_prior(
+    grey: GreyImage,
+    camera: Camera,
+    design: TroughDesign,
+    config: NoPriorConfig = NoPriorConfig(),
+) -> NoPriorPose:
+    """Give the camera pose from the facet-gap lattice alone, labelled against the design.
+
+    Parameters
+    ----------
+    grey : GreyImage
+        The image (its reduced copy is searched).
+    camera : Camera
+        Intrinsics of the full-resolution image.
+    design : TroughDesign
+        The collector (all modules).
+    config : NoPriorConfig
+
+    Returns
+    -------
+    NoPriorPose
+        ``pose`` None, with the reason in ``message``, when no grid or no labelling fits.
+    """
+    camera_r = camera.scaled(grey.factor)
+    grid = find_grid(grey.reduced, camera_r.matrix(), camera_r.dist_coeffs(), config.grid)
+    if not grid.found:
+        return NoPriorPose(None, grid.message, grid=grid)
+    lattice = design_lattice(design, config.merge_gap_m)
+    scorer = _Scorer(grid, camera_r, design, lattice, config)
+    fits = _candidates(grid, scorer, lattice, config)
+    if not fits:
+        return NoPriorPose(
+            None,
+            f"no labelling of the {len(grid)} gap crossings fits the design "
+            f"({len(grid.lines[0])} x {len(grid.lines[1])} lines)",
+            grid=grid,
+        )
+    tied = [f for f in fits if f.score >= fits[0].score - config.tie_margin]
+    best = min(tied, key=_convention)
+    half_turn = any(_convention(f)[0] != _convention(best)[0] for f in tied)
+    shifted = any(
+        _convention(f)[0] == _convention(best)[0] and _convention(f)[1] != _convention(best)[1]
+        for f in tied
+    )
+    points = lattice.points(best.design_ij[:, 0], best.design_ij[:, 1])
+    uv_full = (grid.uv_px[best.obs] + 0.5) / grey.factor - 0.5
+    pose, rms = _refine_full(camera, points, uv_full, best.pose)
+    message = _message(len(best.obs), len(grid), rms, shifted, half_turn, best)
+    log.debug("no prior: %s", message)
+    return NoPriorPose(pose, message, shifted, half_turn, rms, points, uv_full, grid)
+
+
+def _message(n: int, found: int, rms_px: float, shifted: bool, half_turn: bool, fit: _Fit) -> str:
+    parts = [f"pose from {n} of {found} gap crossings, RMS {rms_px:.2f} px"]
+    low = int(fit.design_ij[:, 1].min())
+    if shifted:
+        parts.append(
+            f"columns labelled within the image (the lowest in view called boundary {low}): "
+            "whole-column shifts fit as well, the ids along the trough are a convention"
+        )
+    else:
+        parts.append("columns determined (both ends of the collector, or its pattern, in view)")
+    if half_turn:
+        parts.append("half turn by convention (camera on the +x side)")
+    return "; ".join(parts)
