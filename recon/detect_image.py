@@ -28,6 +28,7 @@ from detect.corners import CornerConfig, CornerMeasurements, refine_corners
 from detect.observations import Observations
 from detect.preprocess import GreyImage, grey_from_array, noise_sigma, read_grey
 from recon.camera import Camera
+from recon.clicks import CLICK_METHOD, pose_from_clicks
 from recon.coarse_pose import CoarseConfig, coarse_pose
 from recon.column_check import ColumnConfig, column_pitch_m, column_verdict, shifted
 from recon.design import TroughDesign
@@ -167,6 +168,7 @@ def detect_image(
     design: TroughDesign,
     prior: Rigid3 | None,
     config: DetectConfig = DetectConfig(),
+    clicked: Observations | None = None,
 ) -> ImageDetection:
     """Give the facet corners of one image, in raw pixels, with grid ids and confidence.
 
@@ -181,17 +183,79 @@ def detect_image(
         The collector (all modules).
     prior : Rigid3 or None
         ``cam_from_world`` from the drone's GNSS and gimbal (trough frame).
+    clicked : Observations, optional
+        Corners a person clicked in this image (four or more, e.g. the module's outer
+        corners): they seed the pose instead of ``prior``, fix the ids, and are reported
+        as given (method ``manual``) ahead of what is measured for the same ids.
 
     Raises
     ------
     detect.preprocess.ImageReadError
         The file cannot be decoded (the message names it).
     """
-    result = _detect(image, name, camera, design, prior, config)
+    result = _detect(image, name, camera, design, prior, config, clicked)
     if result.skipped:
         # The caller warns: it may run in a worker whose log the user never sees.
         log.debug("%s: skipped: %s", name, result.skipped)
     return result
+
+
+def _from_prior(
+    grey: GreyImage, camera: Camera, design: TroughDesign, prior: Rigid3, noise: float,
+    config: DetectConfig, name: str,
+) -> tuple[Rigid3, Prediction, CornerMeasurements] | str:  # fmt: skip
+    """Give the measuring passes' result from a drone prior, the column offset tested."""
+    coarse = coarse_pose(grey.reduced, grey.factor, camera, design, prior, config.coarse)
+    if coarse.pose is None:
+        return coarse.message
+    # A coarse pose a column off leaves a column of predictions on the ground, and a small
+    # trough may then have too few corners left for a pose: try the neighbours too.
+    pitch = column_pitch_m(design)
+    fine: tuple[Rigid3, Prediction, CornerMeasurements] | str = "no start"
+    for k in (0, -1, 1) if pitch > 0 else (0,):
+        fine = _fine(grey, camera, design, shifted(coarse.pose, k, pitch), noise, config)
+        if not isinstance(fine, str):
+            break
+    if isinstance(fine, str):
+        return fine
+    verdict = column_verdict(
+        grey.full, camera, design, fine[0], prior, config.prior_sigma_m, noise, config.columns,
+        config.predict, quick(config.corners),
+    )  # fmt: skip
+    if verdict.ambiguous:
+        return verdict.message
+    if verdict.shift != 0:
+        log.debug("%s: grid moved by %d columns", name, verdict.shift)
+        fine = _fine(grey, camera, design, shifted(fine[0], verdict.shift, pitch), noise, config)
+    return fine
+
+
+def _from_clicks(
+    grey: GreyImage, camera: Camera, design: TroughDesign, clicked: Observations, noise: float,
+    config: DetectConfig,
+) -> tuple[Rigid3, Prediction, CornerMeasurements] | str:  # fmt: skip
+    """Give the measuring passes' result from clicked corners (their ids are not tested)."""
+    seed = pose_from_clicks(camera, design, clicked)
+    if seed.pose is None:
+        return f"clicked corners give no pose: {seed.message}"
+    return _fine(grey, camera, design, seed.pose, noise, config)
+
+
+def _with_clicks(obs: Observations, clicked: Observations | None) -> Observations:
+    """Give ``obs`` with the clicked corners in place of those measured for the same ids."""
+    if clicked is None or not len(clicked):
+        return obs
+
+    def key(o: Observations) -> np.ndarray:
+        return (o.row * 100_000 + o.col) * 4 + o.corner
+
+    keep = ~np.isin(key(obs), key(clicked))
+    n = len(clicked)
+    clicks = Observations(
+        obs.image_names, np.zeros(n, np.int64), clicked.row, clicked.col, clicked.corner,
+        clicked.uv_px, np.ones(n), np.full(n, CLICK_METHOD),
+    )  # fmt: skip
+    return Observations.concatenate([obs.subset(keep), clicks])
 
 
 def _detect(
@@ -201,6 +265,7 @@ def _detect(
     design: TroughDesign,
     prior: Rigid3 | None,
     config: DetectConfig,
+    clicked: Observations | None,
 ) -> ImageDetection:
     if isinstance(image, GreyImage):
         grey = image
@@ -215,34 +280,33 @@ def _detect(
             f"image is {grey.full.shape[1]} x {grey.full.shape[0]} px, camera "
             f"{camera.width} x {camera.height}",
         )  # fmt: skip
-    if prior is None:
-        return ImageDetection(empty, None, "no pose prior (grid ids need one)")
-    coarse = coarse_pose(grey.reduced, grey.factor, camera, design, prior, config.coarse)
-    if coarse.pose is None:
-        return ImageDetection(empty, None, coarse.message)
     noise = noise_sigma(grey.full)
-    # A coarse pose a column off leaves a column of predictions on the ground, and a small
-    # trough may then have too few corners left for a pose: try the neighbours too.
-    pitch = column_pitch_m(design)
-    fine: tuple[Rigid3, Prediction, CornerMeasurements] | str = "no start"
-    for k in (0, -1, 1) if pitch > 0 else (0,):
-        fine = _fine(grey, camera, design, shifted(coarse.pose, k, pitch), noise, config)
-        if not isinstance(fine, str):
-            break
-    if isinstance(fine, str):
-        return ImageDetection(empty, None, fine)
-    verdict = column_verdict(
-        grey.full, camera, design, fine[0], prior, config.prior_sigma_m, noise, config.columns,
-        config.predict, quick(config.corners),
-    )  # fmt: skip
-    if verdict.ambiguous:
-        return ImageDetection(empty, None, verdict.message)
-    if verdict.shift != 0:
-        log.debug("%s: grid moved by %d columns", name, verdict.shift)
-        start = shifted(fine[0], verdict.shift, pitch)
-        fine = _fine(grey, camera, design, start, noise, config)
-        if isinstance(fine, str):
-            return ImageDetection(empty, None, fine)
+    if clicked is not None and len(clicked):
+        fine = _from_clicks(grey, camera, design, clicked, noise, config)
+    elif prior is None:
+        return ImageDetection(empty, None, "no pose prior (grid ids need one)")
+    else:
+        fine = _from_prior(grey, camera, design, prior, noise, config, name)
+    if not isinstance(fine, str):
+        result = _finish(grey, camera, design, fine, noise, config, name)
+    else:
+        result = ImageDetection(empty, None, fine)
+    if clicked is None or not len(clicked):
+        return result
+    if result.skipped:
+        # What a person clicked stands even where nothing else was measured.
+        log.warning("%s: only the clicked corners: %s", name, result.skipped)
+        result = replace(result, skipped="")
+    return replace(result, observations=_with_clicks(result.observations, clicked))
+
+
+def _finish(
+    grey: GreyImage, camera: Camera, design: TroughDesign,
+    fine: tuple[Rigid3, Prediction, CornerMeasurements], noise: float, config: DetectConfig,
+    name: str,
+) -> ImageDetection:  # fmt: skip
+    """Give the corners the final pose confirms, with their confidence."""
+    empty = Observations.empty((name,))
     pose, pred, meas = fine
     if len(pred) == 0:
         return ImageDetection(empty, pose, "no facet corner in view")

@@ -78,8 +78,12 @@ def run_flight(
     parallel: Parallel | None = None,
     truth: dict | None = None,
     config: JobConfig | None = None,
+    clicks: dict[str, Observations] | None = None,
 ) -> FlightOutcome:
     """Detect, reconstruct, analyse and write every output into ``out``.
+
+    ``clicks``: hand-clicked corners per image name (recon.clicks), used ahead of the
+    detector's.
 
     Raises
     ------
@@ -94,7 +98,9 @@ def run_flight(
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
     start = time.perf_counter()
-    detections = detect_flight(images, camera, design, priors, out / "cache", parallel)
+    detections = detect_flight(
+        images, camera, design, priors, out / "cache", parallel, clicks=clicks
+    )
     timings["detect_s"] = time.perf_counter() - start
     observations = Observations.concatenate([d.observations for d in detections])
     write_atomic(out / "observations.csv", observations.to_csv())

@@ -57,6 +57,7 @@ class DetectTask:
     prior: Rigid3 | None
     cache_dir: str | None
     config_key: str
+    clicked: Observations | None = None  # hand-clicked corners of this image
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,8 @@ def _cache_path(task: DetectTask, image_bytes: bytes) -> Path | None:
     digest.update(image_bytes)
     digest.update(task.config_key.encode())
     digest.update(_prior_key(task.prior).encode())
+    if task.clicked is not None and len(task.clicked):
+        digest.update(task.clicked.to_csv().encode())
     return Path(task.cache_dir) / f"{Path(task.path).name}.{digest.hexdigest()[:20]}.json"
 
 
@@ -145,7 +148,9 @@ def detect_task(task: DetectTask) -> ImageResult:
     try:
         with threadpool_limits(limits=1):
             grey = grey_from_bytes(data, name)
-            found = detect_image(grey, name, task.camera, task.design, task.prior)
+            found = detect_image(
+                grey, name, task.camera, task.design, task.prior, clicked=task.clicked
+            )
         result = ImageResult(name, found.observations, found.skipped)
     except ImageReadError as exc:
         result = ImageResult(name, Observations.empty((name,)), _short_reason(str(exc), name))
@@ -212,10 +217,12 @@ def detect_flight(
     cache_dir: Path | None,
     parallel: Parallel | None = None,
     on_result: Callable[[ImageResult], None] | None = None,
+    clicks: dict[str, Observations] | None = None,
 ) -> list[ImageResult]:
     """Detect every image; give the results in the images' order.
 
-    ``on_result`` is called as each image finishes (progress), in completion order.
+    ``on_result`` is called as each image finishes (progress), in completion order;
+    ``clicks`` are hand-clicked corners per image name (recon.clicks).
     """
     from recon.detect_image import DetectConfig
 
@@ -224,7 +231,11 @@ def detect_flight(
     cache = None if cache_dir is None else str(cache_dir)
     if cache_dir is not None:
         Path(cache_dir).mkdir(parents=True, exist_ok=True)
-    tasks = [DetectTask(str(p), camera, design, priors.get(p.name), cache, key) for p in images]
+    clicks = clicks or {}
+    tasks = [
+        DetectTask(str(p), camera, design, priors.get(p.name), cache, key, clicks.get(p.name))
+        for p in images
+    ]
     runner = (
         _run_dask(tasks, parallel.scheduler)
         if parallel.scheduler

@@ -42,7 +42,7 @@ def truth_detector(flight, monkeypatch):
     obs = truth_observations(truth, 0.05, np.random.default_rng(0))
     calls = []
 
-    def fake(image, name, camera, design, prior, config=None):
+    def fake(image, name, camera, design, prior, config=None, clicked=None):
         calls.append(name)
         index = obs.image_names.index(name)
         return recon.detect_image.ImageDetection(obs.subset(obs.image_index == index), None, "")
@@ -203,7 +203,7 @@ def test_views_that_do_not_overlap_fail_with_a_reason(flight, tmp_path, monkeypa
             keep[n] = True
     lonely = obs.subset(keep)
 
-    def fake(image, name, camera, design, prior, config=None):
+    def fake(image, name, camera, design, prior, config=None, clicked=None):
         index = lonely.image_names.index(name)
         return recon.detect_image.ImageDetection(
             lonely.subset(lonely.image_index == index), None, ""
@@ -250,7 +250,7 @@ def test_bad_images_among_good_ones_are_skipped_and_listed(flight, tmp_path, mon
     obs = truth_observations(truth, 0.05, np.random.default_rng(0))
     real = recon.detect_image.detect_image
 
-    def partly_fake(image, name, camera, design, prior, config=None):
+    def partly_fake(image, name, camera, design, prior, config=None, clicked=None):
         if name in obs.image_names:
             index = obs.image_names.index(name)
             return recon.detect_image.ImageDetection(obs.subset(obs.image_index == index), None, "")

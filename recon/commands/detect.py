@@ -16,6 +16,7 @@ from detect.overlay import draw_overlay
 from detect.preprocess import ImageReadError, read_grey
 from recon.camera import load_camera
 from recon.checks import InputError
+from recon.commands.reconstruct import add_clicks_argument, load_clicks
 from recon.design import load_design
 from recon.detect_image import detect_image
 from recon.files import list_images, write_atomic
@@ -65,6 +66,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--camera", required=True, type=Path, help="camera.json")
     parser.add_argument("--poses", type=Path, help="pose priors CSV (image,qw,...,tz)")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
+    add_clicks_argument(parser)
     parser.add_argument("--overlay", action="store_true", help="also write OUT/overlay/<image>.jpg")
     parser.set_defaults(run=run)
 
@@ -75,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
     camera = load_camera(args.camera)
     design = load_design(args.trough)
     priors = read_poses_csv(args.poses) if args.poses else {}
+    clicks = load_clicks(images, design, args.clicks)
     parts, skipped = [], []
     start = time.perf_counter()
     for i, path in enumerate(images, start=1):
@@ -82,7 +85,10 @@ def run(args: argparse.Namespace) -> int:
             grey = read_grey(path)
         except ImageReadError as exc:
             raise InputError(str(exc)) from None
-        result = detect_image(grey, path.name, camera, design, priors.get(path.name))
+        result = detect_image(
+            grey, path.name, camera, design, priors.get(path.name),
+            clicked=clicks.get(path.name),
+        )  # fmt: skip
         if result.skipped:
             log.warning("%s: skipped: %s", path.name, result.skipped)
             skipped.append({"image": path.name, "reason": result.skipped})

@@ -49,11 +49,39 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--poses", type=Path, help="pose priors CSV (image,qw,qx,qy,qz,tx,ty,tz)")
     parser.add_argument("--truth", type=Path, help="a scene's truth.json, to score against")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
+    add_clicks_argument(parser)
     add_common(parser)
     parser.set_defaults(run=run, log_to_out=True)
 
 
-def load_priors(images: list[Path], design, poses: Path | None) -> dict:
+def add_clicks_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--clicks``: hand-clicked corners (DESIGN.md), a pose seed with ids as given."""
+    parser.add_argument(
+        "--clicks", type=Path,
+        help="hand-clicked corners CSV (image,row,col,corner,u,v; e.g. a module's four outer"
+        " corners per image): they seed the pose and fix the ids, and are used as given",
+    )  # fmt: skip
+
+
+def load_clicks(images: list[Path], design, clicks: Path | None) -> dict:
+    """Give --clicks as image name -> Observations; {} without it.
+
+    Raises
+    ------
+    InputError
+        The file is malformed or names images not in the folder.
+    """
+    if clicks is None:
+        return {}
+    from recon.clicks import read_clicks_csv
+    from recon.flight import check_priors
+
+    out = read_clicks_csv(clicks, design)
+    check_priors(images, out, clicks)
+    return out
+
+
+def load_priors(images: list[Path], design, poses: Path | None, clicked: bool = False) -> dict:
     """Give pose priors: from --poses, else from EXIF when the design has a [site]."""
     from recon.commands.detect import read_poses_csv
 
@@ -65,8 +93,8 @@ def load_priors(images: list[Path], design, poses: Path | None) -> dict:
         return priors_from_exif(images, design.site)
     log.warning(
         "no pose priors: give --poses, or a [site] in the design for EXIF GPS priors; "
-        "images without a prior are skipped"
-    )
+        "images without a prior%s are skipped", " or clicks" if clicked else "",
+    )  # fmt: skip
     return {}
 
 
@@ -94,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
     camera = load_camera(args.camera)
     design = load_design(args.trough)
     check_camera(images, camera, args.camera)
-    priors = load_priors(images, design, args.poses)
+    clicks = load_clicks(images, design, args.clicks)
+    priors = load_priors(images, design, args.poses, bool(clicks))
     if args.poses is not None:
         check_priors(images, priors, args.poses)
     truth = None
@@ -107,7 +136,9 @@ def run(args: argparse.Namespace) -> int:
         workers=max(1, args.workers), scheduler=args.scheduler, progress=not args.quiet
     )
     config = job_config(args)
-    outcome = run_flight(images, camera, design, priors, args.out, parallel, truth, config)
+    outcome = run_flight(
+        images, camera, design, priors, args.out, parallel, truth, config, clicks=clicks
+    )
     rec = outcome.reconstruction
     print(
         f"{rec.n_corners_reconstructed} corners from {len(images) - len(rec.skipped_images)} of "
