@@ -21,6 +21,8 @@ from dataclasses import dataclass, fields
 import cv2
 import numpy as np
 
+from detect.preprocess import noise_sigma
+
 log = logging.getLogger(__name__)
 
 
@@ -45,6 +47,7 @@ class HoughGridConfig:
     normal_tolerance_deg: float = 20.0  # edge pixels turned more from a line are not its
     min_arm_px: int = 8  # edge pixels per line in a crossing's window, to keep the crossing
     min_lines: int = 2  # per family, for a grid
+    min_contrast_sigmas: float = 6.0  # mirrors and ground differ by this many noise sigmas
 
     @classmethod
     def from_dict(cls, data: dict) -> HoughGridConfig:
@@ -131,7 +134,7 @@ def _robust_spread(values: np.ndarray) -> tuple[float, float]:
     return median, 1.4826 * float(np.median(np.abs(values - median)))
 
 
-def facet_mask(undistorted: np.ndarray, config: HoughGridConfig) -> np.ndarray:
+def facet_mask(undistorted: np.ndarray, config: HoughGridConfig) -> np.ndarray | None:
     """Give the binarised picture the edges are taken from: facets 255, all else 0.
 
     Each step of the reference study's denoising is there for a reason:
@@ -156,10 +159,16 @@ def facet_mask(undistorted: np.ndarray, config: HoughGridConfig) -> np.ndarray:
 
     Returns
     -------
-    (h, w) uint8 ndarray
+    (h, w) uint8 ndarray or None
+        None when the two classes barely differ (no mirrors against ground).
     """
     blurred = cv2.GaussianBlur(undistorted, (0, 0), config.blur_sigma_px)
-    _, bright = cv2.threshold(blurred, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    level, bright = cv2.threshold(blurred, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    # Otsu splits any picture in two, plain noise too: the classes must stand apart by
+    # many times the pixel noise to be mirrors and ground.
+    contrast = float(blurred[blurred > level].mean() - blurred[blurred <= level].mean())
+    if contrast < config.min_contrast_sigmas * noise_sigma(undistorted):
+        return None
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (config.blackhat_px, config.blackhat_px))
     blackhat = cv2.morphologyEx(blurred, cv2.MORPH_BLACKHAT, kernel)
     level, _ = cv2.threshold(blackhat, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
@@ -492,7 +501,10 @@ def find_grid(
     camera_matrix = np.asarray(camera_matrix, np.float64).reshape(3, 3)
     dist_coeffs = np.asarray(dist_coeffs, np.float64).reshape(-1)
     undistorted, valid = _undistort(reduced, camera_matrix, dist_coeffs)
-    edges = _centre_lines(facet_mask(undistorted, config), valid, config)
+    mask = facet_mask(undistorted, config)
+    if mask is None:
+        return _no_grid("no facet grid: no contrast between mirrors and ground")
+    edges = _centre_lines(mask, valid, config)
     normal_rad = _orientation(edges)
     raw_lines = _hough(edges, config)
     families = _families(raw_lines, config)

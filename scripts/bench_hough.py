@@ -1,0 +1,115 @@
+"""The pose with no prior (recon.no_prior) on the cached detection bench views of every preset.
+
+Scores each view of out/bench_detect/<preset>/ (rendered there if missing, as
+scripts/bench_detect.py does): ``hough_success_share`` (a pose whose design corners
+reproject within 5 px of the truth, median, once the labelling convention is undone: the
+half turn and whole-column shifts the picture cannot tell apart), ``hough_exact_share``
+(the same with the ids as labelled), ``hough_corner_px_median`` (median over the good
+views of that median, full-resolution pixels) and ``hough_time_s`` (per image, decode
+included).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from detect.preprocess import read_grey
+from recon.design import TroughDesign
+from recon.no_prior import pose_without_prior
+from recon.transforms import Rigid3
+from scenes.config import load_scene, preset_names
+from scenes.scene import build_scene, corner_truth, render_image
+
+log = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parent.parent / "out" / "bench_detect"
+VIEWS = {
+    "small-fast": (0, 1, 2, 3),
+    "et150-orbit": (0, 3, 5, 7, 10, 13),
+    "et150-lawnmower": (0, 3, 4, 8, 12, 15),
+    "et150-hard": (0, 2, 5, 9, 12),
+}
+GOOD_PX = 5.0
+
+
+def _relabellings(design: TroughDesign) -> list[Rigid3]:
+    """Give the trough-frame motions that map the design's grid onto itself as a picture
+    shows it: whole-column shifts, with and without the half turn about the centre."""
+    y_mid = 0.5 * (design.y_edges_m[0, 0] + design.y_edges_m[-1, 1])
+    pitch = float(np.diff(design.y_edges_m[:, 0]).min()) if design.n_cols > 1 else 0.0
+    half = Rigid3(np.diag([-1.0, -1.0, 1.0]), np.array([0.0, 2.0 * y_mid, 0.0]))
+    shifts = [Rigid3(np.eye(3), np.array([0.0, k * pitch, 0.0])) for k in range(-3, 4)]
+    return [s * h for s in shifts for h in (Rigid3.identity(), half)]
+
+
+def _errors(scene, index: int, pose: Rigid3) -> tuple[float, float]:
+    """Give the median corner error as labelled and the least over the relabellings (px)."""
+    truth = corner_truth(scene, index)
+    seen = [j for j, t in enumerate(truth) if t["in_view"]]
+    uv_true = np.array([[truth[j]["u"], truth[j]["v"]] for j in seen])
+    corners = scene.design.corners_m().reshape(-1, 3)[seen]
+    out = []
+    for motion in _relabellings(scene.design):
+        cam = (pose * motion).apply(corners)
+        if np.any(cam[:, 2] <= 0):
+            out.append(np.inf)
+            continue
+        uv = scene.camera.project(cam)
+        out.append(float(np.median(np.linalg.norm(uv - uv_true, axis=1))))
+    return out[3 * 2], min(out)  # shift 0 without the half turn is the labelling as given
+
+
+def _bench_preset(name: str) -> dict:
+    config, folder = load_scene(name)
+    scene = build_scene(config, folder)
+    exact, good, errs, times, messages = 0, 0, [], [], []
+    views = VIEWS.get(name, (0,))
+    for i in views:
+        path = ROOT / name / scene.image_names[i]
+        if not path.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(render_image(scene, i))
+        t0 = time.perf_counter()
+        result = pose_without_prior(read_grey(path), scene.camera, scene.design)
+        times.append(time.perf_counter() - t0)
+        messages.append(f"{path.name}: {result.message}")
+        if result.pose is None:
+            continue
+        as_given, relabelled = _errors(scene, i, result.pose)
+        exact += as_given <= GOOD_PX
+        if relabelled <= GOOD_PX:
+            good += 1
+            errs.append(relabelled)
+        log.info("%s %s: %.2f px as labelled, %.2f px relabelled", name, path.name, as_given,
+                 relabelled)  # fmt: skip
+    return {
+        "success": good / len(views),
+        "exact": exact / len(views),
+        "px": float(np.median(errs)) if errs else None,
+        "time": float(np.median(times)),
+        "messages": messages,
+    }
+
+
+def run() -> dict:
+    """Give the no-prior pose figures per preset."""
+    cv2.setNumThreads(1)
+    keys = ("success_share", "exact_share", "corner_px_median", "time_s", "messages")
+    out: dict[str, dict] = {f"hough_{k}": {} for k in keys}
+    for name in preset_names():
+        r = _bench_preset(name)
+        for key, value in zip(keys, ("success", "exact", "px", "time", "messages"), strict=True):
+            out[f"hough_{key}"][name] = r[value]
+    return out
+
+
+if __name__ == "__main__":
+    import json
+
+    logging.basicConfig(level=logging.INFO)
+    print(json.dumps(run(), indent=1))

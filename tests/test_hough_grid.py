@@ -1,0 +1,173 @@
+"""The Hough lattice and the pose with no prior, against rendered truth."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from detect.hough_grid import HoughGridConfig, find_grid
+from detect.preprocess import grey_from_array, grey_from_bytes, noise_sigma
+from recon.no_prior import NoPriorConfig, pose_without_prior
+from recon.transforms import Rigid3
+from scenes.config import scene_from_dict
+from scenes.scene import build_scene, corner_truth, render_image
+
+SCENE = {
+    "name": "hough-test",
+    "design": "small",
+    "seed": 5,
+    "flight": {
+        "pattern": "orbit", "views": 4, "altitude_m": [2.6, 2.8], "radius_m": 0.6,
+        "look_jitter_m": 0.05, "yaw_deg": 0.0,
+    },
+    "camera": {"width": 1600, "height": 1200, "fx": 1250.0, "fy": 1250.0, "k1": -0.04, "k2": 0.01},
+    "conditions": {
+        "shading": "flat", "receiver": False, "supports": False, "noise": 0.0,
+        "shot_noise": 0.0, "vignetting": 0.0, "jpeg_quality": 0, "supersample": 3,
+    },
+}  # fmt: skip
+
+# Measured on these renders: crossings within 1.3 px of the truth noise-free (median
+# 0.5 px: the thinned gap centre and Canny's outline sit on whole pixels), 0.9 px noisy.
+CROSSING_PX = 2.0
+
+
+def _scene(roll_deg: float = 0.0, design: str = "small", **conditions: object):
+    data = {**SCENE, "design": design, "conditions": {**SCENE["conditions"], **conditions}}
+    scene = build_scene(scene_from_dict(data))
+    if roll_deg:
+        turn = Rigid3.from_rotvec(np.array([0.0, 0.0, np.deg2rad(roll_deg)]), np.zeros(3))
+        scene = replace(scene, cam_from_world=tuple(turn * p for p in scene.cam_from_world))
+    return scene
+
+
+def _true_crossings(scene, index: int) -> dict[tuple[int, int], np.ndarray]:
+    """Give the rendered truth of every gap crossing in view, by (row line, column line):
+    the mean pixel of the true facet corners about it (every gap of these designs is
+    narrow, so rows r and r + 1 meet on line r + 1)."""
+    sums: dict[tuple[int, int], list[np.ndarray]] = {}
+    for t in corner_truth(scene, index):
+        if not t["in_view"]:
+            continue
+        k = t["corner"]
+        line = (t["row"] + (k in (1, 2)), t["col"] + (k in (2, 3)))
+        sums.setdefault(line, []).append(np.array([t["u"], t["v"]]))
+    return {line: np.mean(uv, axis=0) for line, uv in sums.items()}
+
+
+def _grid(scene, index: int):
+    grey = grey_from_bytes(render_image(scene, index), scene.image_names[index])
+    camera_r = scene.camera.scaled(grey.factor)
+    return grey, find_grid(grey.reduced, camera_r.matrix(), camera_r.dist_coeffs())
+
+
+def _match(grid, truth: dict) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Give each found crossing's distance to the nearest true one, and which that is."""
+    lines = list(truth)
+    uv_true = np.array([truth[k] for k in lines])
+    dist = np.linalg.norm(grid.uv_px[:, None, :] - uv_true[None], axis=2)
+    return dist.min(axis=1), [lines[k] for k in dist.argmin(axis=1)]
+
+
+def _check_lattice(grid, nearest: list[tuple[int, int]]) -> None:
+    """Each family's index follows one design axis only, in order."""
+    ij = grid.lattice_ij
+    for axis in (0, 1):
+        design = np.array([line[axis] for line in nearest])
+        for family in (0, 1):
+            same = [len(set(design[ij[:, family] == i])) == 1 for i in np.unique(ij[:, family])]
+            if all(same):
+                order = [design[ij[:, family] == i][0] for i in np.unique(ij[:, family])]
+                steps = np.diff(order)
+                assert np.all(steps > 0) or np.all(steps < 0)
+                break
+        else:
+            pytest.fail(f"no line family follows design axis {axis}")
+
+
+@pytest.mark.parametrize("roll_deg", [0.0, 30.0, 120.0])
+def test_crossings_on_truth_any_rotation(roll_deg):
+    scene = _scene(roll_deg)
+    _, grid = _grid(scene, 0)
+    assert grid.found, grid.message
+    truth = _true_crossings(scene, 0)
+    dist, nearest = _match(grid, truth)
+    assert dist.max() < CROSSING_PX
+    assert len(set(nearest)) == len(nearest) == len(truth) == 12
+    assert sorted(len(f) for f in grid.lines) == [3, 4]
+    _check_lattice(grid, nearest)
+    # The raw pixels are the undistorted ones carried back through the lens.
+    assert np.max(np.linalg.norm(grid.uv_px - grid.uv_undistorted_px, axis=1)) > 1.0
+
+
+def test_noisy_scene_two_sided():
+    scene = _scene(noise=0.03, shot_noise=0.03, blur_px=1.0)
+    grey, grid = _grid(scene, 1)
+    assert 3.0 < noise_sigma(grey.full) < 15.0  # the picture is noisy
+    assert grid.found, grid.message
+    dist, nearest = _match(grid, _true_crossings(scene, 1))
+    assert len(set(nearest)) == len(nearest) >= 10
+    assert 0.05 < np.median(dist) < 1.0
+    assert dist.max() < CROSSING_PX
+    _check_lattice(grid, nearest)
+
+
+def test_no_trough_no_grid():
+    scene = _scene()
+    rng = np.random.default_rng(0)
+    grey = grey_from_array(rng.integers(0, 256, (1200, 1600), dtype=np.uint8))
+    camera_r = scene.camera.scaled(grey.factor)
+    grid = find_grid(grey.reduced, camera_r.matrix(), camera_r.dist_coeffs())
+    assert not grid.found and len(grid) == 0
+    assert grid.message.startswith("no facet grid")
+    result = pose_without_prior(grey, scene.camera, scene.design)
+    assert result.pose is None and "no facet grid" in result.message
+
+
+def _corner_errors(scene, index: int, pose: Rigid3, motion: Rigid3) -> np.ndarray:
+    """Give the distance of every in-view true corner to the design corner of its id
+    reprojected by ``pose`` (the design moved by ``motion`` first)."""
+    truth = [t for t in corner_truth(scene, index) if t["in_view"]]
+    design = scene.design
+    index_of = [design.corner_index(t["row"], t["col"], t["corner"]) for t in truth]
+    corners = motion.apply(design.corners_m().reshape(-1, 3)[index_of])
+    uv = scene.camera.project_world(corners, pose)
+    return np.linalg.norm(uv - np.array([[t["u"], t["v"]] for t in truth]), axis=1)
+
+
+def test_pose_without_prior_full_module():
+    scene = _scene(30.0)
+    # View 0 has the camera on the +x side, as the half-turn convention puts it.
+    assert scene.cam_from_world[0].centre()[0] > 0.3
+    result = pose_without_prior(grey_from_bytes(render_image(scene, 0), "v0"), scene.camera,
+                                scene.design)  # fmt: skip
+    assert result.pose is not None, result.message
+    assert not result.labelled_within_image and "columns determined" in result.message
+    assert result.half_turn_by_convention  # the small design is symmetric
+    err = _corner_errors(scene, 0, result.pose, Rigid3.identity())
+    assert len(err) == 24 and err.max() < 1.5  # measured 0.9 px
+    assert result.rms_px < 1.0
+
+
+def test_pose_without_prior_half_turn_convention():
+    scene = _scene()
+    # View 2 has the camera on the -x side: the ids come out half-turned.
+    assert scene.cam_from_world[2].centre()[0] < -0.3
+    result = pose_without_prior(grey_from_bytes(render_image(scene, 2), "v2"), scene.camera,
+                                scene.design)  # fmt: skip
+    assert result.pose is not None, result.message
+    y_mid = 0.5 * (scene.design.y_edges_m[0, 0] + scene.design.y_edges_m[-1, 1])
+    half = Rigid3(np.diag([-1.0, -1.0, 1.0]), np.array([0.0, 2.0 * y_mid, 0.0]))
+    assert _corner_errors(scene, 2, result.pose, half).max() < 1.5
+    assert result.pose.centre()[0] > 0
+
+
+def test_configs_reject_unknown_keys():
+    assert HoughGridConfig.from_dict({"merge_px": 5.0}).merge_px == 5.0
+    with pytest.raises(ValueError, match="merge_pix"):
+        HoughGridConfig.from_dict({"merge_pix": 5.0})
+    assert NoPriorConfig.from_dict({"grid": {"band_px": 2.0}}).grid.band_px == 2.0
+    with pytest.raises(ValueError, match="bogus"):
+        NoPriorConfig.from_dict({"grid": {"bogus": 1}})
