@@ -52,6 +52,13 @@ class CornerQuery:
     def __len__(self) -> int:
         return len(self.uv_px)
 
+    def subset(self, index: np.ndarray) -> CornerQuery:
+        """Give the corners ``index`` (bool mask or integer indices) alone."""
+        return CornerQuery(
+            self.uv_px[index], self.edge_uv_px[index], self.edge_normal[index],
+            self.edge_t_px[index], self.gap_px[index],
+        )  # fmt: skip
+
 
 @dataclass(frozen=True)
 class CornerConfig:

@@ -129,17 +129,18 @@ def _fine(
     return pose, pred, meas
 
 
-def _take(
-    meas: CornerMeasurements, other: CornerMeasurements, rows: np.ndarray
+def _put(
+    meas: CornerMeasurements, other: CornerMeasurements, rows: np.ndarray, which: np.ndarray
 ) -> CornerMeasurements:
-    """Give ``meas`` with the corners ``rows`` (N,) bool taken from ``other``."""
+    """Give ``meas`` with its corners ``rows`` (M,) replaced by ``other``'s ``which`` (M,)."""
 
-    def pick(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        mask = rows.reshape(-1, *([1] * (a.ndim - 1)))
-        return np.where(mask, b, a)
+    def put(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        out = a.copy()
+        out[rows] = b[which]
+        return out
 
     return CornerMeasurements(
-        **{f: pick(getattr(meas, f), getattr(other, f)) for f in meas.__dataclass_fields__}
+        **{f: put(getattr(meas, f), getattr(other, f)) for f in meas.__dataclass_fields__}
     )
 
 
@@ -149,16 +150,20 @@ def _second_look(
 ) -> tuple[CornerMeasurements, np.ndarray]:  # fmt: skip
     """Give the corners measured again in a narrow window about the final pose's
     reprojection, where the first measurement disagreed with it or found nothing."""
-    again = ~meas.found | (agreement > config.max_agreement_px)
+    again = np.flatnonzero(~meas.found | (agreement > config.max_agreement_px))
     pred2 = predict(camera, design, pose, config.predict)
-    if not again.any() or len(pred2) != len(pred) or not np.array_equal(pred2.ids, pred.ids):
+    if not len(again) or len(pred2) != len(pred) or not np.array_equal(pred2.ids, pred.ids):
         return meas, agreement
-    meas2 = refine_corners(grey.full, pred2.query, config.second_look_px, noise, config.corners)
-    reproj = camera.project_world(pred.points_world, pose)
+    meas2 = refine_corners(
+        grey.full, pred2.query.subset(again), config.second_look_px, noise, config.corners
+    )
+    reproj = camera.project_world(pred.points_world[again], pose)
     agreement2 = np.linalg.norm(meas2.uv_px - reproj, axis=1)
     # A second look is a weaker claim than a first one that agreed: it must agree closer.
-    take = again & meas2.found & (agreement2 <= config.second_look_agree_px)
-    return _take(meas, meas2, take), np.where(take, agreement2, agreement)
+    take = np.flatnonzero(meas2.found & (agreement2 <= config.second_look_agree_px))
+    agreement = agreement.copy()
+    agreement[again[take]] = agreement2[take]
+    return _put(meas, meas2, again[take], take), agreement
 
 
 def detect_image(

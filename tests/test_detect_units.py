@@ -12,7 +12,7 @@ from detect.corners import CornerMeasurements
 from detect.edge_fit import EdgeFitConfig, fit_edge_models
 from recon.camera import Camera
 from recon.coarse_pose import _box_count
-from recon.detect_image import _take
+from recon.detect_image import _put
 from recon.robust_pnp import robust_pnp
 from recon.transforms import Rigid3, look_at
 
@@ -101,18 +101,18 @@ def test_box_count_equals_the_correlation_it_replaces():
     assert not empty.any()
 
 
-def test_second_look_takes_only_the_rows_asked():
-    def meas(value: float) -> CornerMeasurements:
-        n = 3
+def test_second_look_puts_only_the_rows_asked():
+    def meas(values: list[float]) -> CornerMeasurements:
+        col = np.asarray(values, float)
         return CornerMeasurements(
-            uv_px=np.full((n, 2), value), found=np.full(n, value > 0),
-            sigma_px=np.full(n, value), residual_px=np.full(n, value),
-            inlier_share=np.full(n, value), contrast_sigma=np.full(n, value),
-            shift_px=np.full(n, value), edge_support=np.full((n, 2), value),
+            uv_px=np.stack([col, col], 1), found=col > 0, sigma_px=col, residual_px=col,
+            inlier_share=col, contrast_sigma=col, shift_px=col,
+            edge_support=np.stack([col, col], 1),
         )  # fmt: skip
 
-    out = _take(meas(0.0), meas(2.0), np.array([False, True, False]))
-    np.testing.assert_array_equal(out.uv_px[:, 0], [0.0, 2.0, 0.0])
+    # A second look measured 2 corners; its second one goes to row 1 of the first look.
+    out = _put(meas([0.0, 0.0, 0.0]), meas([5.0, 7.0]), np.array([1]), np.array([1]))
+    np.testing.assert_array_equal(out.uv_px[:, 0], [0.0, 7.0, 0.0])
     np.testing.assert_array_equal(out.found, [False, True, False])
-    np.testing.assert_array_equal(out.sigma_px, [0.0, 2.0, 0.0])
-    np.testing.assert_array_equal(out.edge_support[:, 1], [0.0, 2.0, 0.0])
+    np.testing.assert_array_equal(out.sigma_px, [0.0, 7.0, 0.0])
+    np.testing.assert_array_equal(out.edge_support[:, 1], [0.0, 7.0, 0.0])
