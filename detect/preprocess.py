@@ -100,8 +100,11 @@ def noise_sigma(image: np.ndarray, step: int = 16) -> float:
     return float(max(0.5, 1.4826 * np.median(diff) / np.sqrt(2.0)))
 
 
-def edge_distance_map(reduced: np.ndarray, cap_px: float) -> np.ndarray:
-    """Give the distance (px) from every pixel to the nearest facet-gap or edge pixel.
+def edge_distance_map(
+    reduced: np.ndarray, cap_px: float, axis_vanishing_px: np.ndarray, along_tol_deg: float = 30.0
+) -> np.ndarray:
+    """Give the distance (px) from every pixel to the nearest facet-gap or edge pixel that
+    runs along the trough axis, and to the nearest one that does not.
 
     The denoising follows the reference study, each step for a reason:
 
@@ -117,10 +120,24 @@ def edge_distance_map(reduced: np.ndarray, cap_px: float) -> np.ndarray:
     - morphological opening of the line mask is not used: the lines are one pixel wide at
       the reduced scale and would vanish.
 
+    Then the features are split by direction. Clouds reflected in a cylindrical mirror are
+    drawn out along its axis, so their edges run along it: matched against the along-axis
+    features only, the edges across the trough (the column gaps) see none of that clutter.
+
+    Parameters
+    ----------
+    reduced : (h, w) uint8 ndarray
+    cap_px : float
+    axis_vanishing_px : (3,) ndarray
+        The trough axis's vanishing point in homogeneous pixels of ``reduced`` (K R e_y
+        of the pose prior): a line along the axis through pixel p heads for it.
+    along_tol_deg : float
+        How far (deg) a feature may turn from the axis and still run along it.
+
     Returns
     -------
-    (h, w) float32 ndarray
-        Capped at ``cap_px``.
+    (2, h, w) float32 ndarray
+        The distances to along-axis and to other features, capped at ``cap_px``.
     """
     blurred = cv2.GaussianBlur(reduced, (0, 0), 1.0)
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (5, 5))
@@ -142,6 +159,29 @@ def edge_distance_map(reduced: np.ndarray, cap_px: float) -> np.ndarray:
     low = max(5.0, 0.08 * median, 2.5 * grad)
     high = max(10.0, 0.2 * median, 5.0 * grad)
     edges = cv2.Canny(blurred, low, high) > 0
-    features = (lines | edges).astype(np.uint8)
-    dist = cv2.distanceTransform(1 - features, cv2.DIST_L2, 3)
-    return np.minimum(dist, np.float32(cap_px))
+    features = lines | edges
+    # The structure tensor gives a direction to the middle of a thin line as well, where
+    # the gradient itself vanishes; it is read at the feature pixels only.
+    gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0)
+    gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1)
+    row, col = np.nonzero(features)
+    jxx = cv2.GaussianBlur(gx * gx, (0, 0), 2.0)[row, col]
+    jyy = cv2.GaussianBlur(gy * gy, (0, 0), 2.0)[row, col]
+    jxy = cv2.GaussianBlur(gx * gy, (0, 0), 2.0)[row, col]
+    # Along the axis at a pixel is towards the vanishing point. Directions compare by
+    # their double angles (a line's direction is defined up to its sign): the feature's
+    # normal (jxx - jyy, 2 jxy) and the axis (du^2 - dv^2, 2 du dv). A feature runs along
+    # the axis when its normal is within the tolerance of square to it, cos 2a < -cos 2 tol.
+    v = np.asarray(axis_vanishing_px, float)
+    du = v[0] - col * v[2]
+    dv = v[1] - row * v[2]
+    dot = (jxx - jyy) * (du * du - dv * dv) + 4.0 * jxy * du * dv
+    norms = np.hypot(jxx - jyy, 2.0 * jxy) * (du * du + dv * dv) + 1e-12
+    h, w = reduced.shape
+    along = np.zeros((h, w), bool)
+    along[row, col] = dot / norms < -np.cos(2.0 * np.radians(along_tol_deg))
+    out = np.empty((2, h, w), np.float32)
+    for k, mask in enumerate((along, features & ~along)):
+        dist = cv2.distanceTransform(1 - mask.astype(np.uint8), cv2.DIST_L2, 3)
+        out[k] = np.minimum(dist, np.float32(cap_px))
+    return out

@@ -10,11 +10,11 @@ recon.column_check: at this scale a grid shifted by a column fits about as well.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
 
 from detect.preprocess import edge_distance_map
 from recon.camera import Camera
@@ -30,16 +30,22 @@ class CoarseConfig:
     cap_px: float = 12.0  # distance-map cap: edges farther count as missing
     wide_cap_px: float = 30.0  # ... in the first, wide-basin stage
     points_per_edge: int = 8
-    roll_deg: tuple[float, ...] = (-4.0, 0.0, 4.0)  # starts turned about the axis
-    along_m: tuple[float, ...] = (-0.57, 0.0, 0.57)  # starts moved along the trough (m)
-    scales: tuple[float, ...] = (0.87, 1.0, 1.15)  # ... and moved along it (prior height)
+    along_tol_deg: float = 30.0  # an image feature this close to the axis runs along it
+    prior_sigma_m: float = 3.0  # what the prior's position is trusted to, per axis
+    # Starts moved along the optical axis cover the prior's depth error to this many
+    # sigmas, in steps of this scale of the picture (the refinement's basin is about
+    # +-10 % in scale).
+    depth_sigmas: float = 2.0
+    scale_step: float = 1.15
+    roll_deg: tuple[float, ...] = (-4.0, 0.0, 4.0)  # starts turned about the optical axis
     search_px: int = 500  # long side of the picture the translation search runs on
-    refine_best: int = 3  # best translation-search starts refined in six parameters
-    # A turned start refined to a worse mean distance than this is not trusted, and the
-    # translation search's shift is read as a camera moved instead (good fits: 0.3-2.3 px,
-    # lost ones 3.4-5.6 px on et150-lawnmower).
-    second_reading_cost_px: float = 2.5
-    across_m: tuple[float, ...] = (-2.5, 2.5)  # starts moved across the trough when none fits
+    quick_points_per_edge: int = 4  # model of the quick refinement on that picture
+    quick_steps: int = 8  # its iterations
+    refine_best: int = 3  # best quick refinements refined in full
+    # A pose this far from the prior (in sigmas, squared) pays this much (px) on its mean
+    # distance: a model shrunk into the clutter of clouds reflected in the mirrors fits as
+    # well as the true one (et150-hard view 9: 3.8 px, 5.5 sigmas off, the truth 4.1 px).
+    prior_weight_px: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -52,40 +58,79 @@ class CoarsePose:
 
 
 @dataclass(frozen=True)
-class _DistanceMap:
-    """A capped distance map with its gradient, stacked so that one remap samples both.
+class _Model:
+    """The chamfer model: points along the design's facet edges, and which run along the
+    trough axis (they are matched against along-axis image features only).
 
     Attributes
     ----------
-    stack : (h, w, 3) float32 ndarray
-        Distance (px, at most ``cap_px``), and its derivatives along u and v (px per px).
-    cap_px : float
-        What a point outside the picture pays.
+    points_m : (N, 3) ndarray
+        In the trough frame.
+    along : (N,) bool ndarray
+        On an edge along the axis (constant x); the others are on edges across it.
     """
 
-    stack: np.ndarray
-    cap_px: float
+    points_m: np.ndarray
+    along: np.ndarray
 
     @classmethod
-    def of(cls, dist: np.ndarray, cap_px: float) -> _DistanceMap:
-        """Give the map of ``dist`` (h, w) capped at ``cap_px``."""
-        capped = np.minimum(dist, np.float32(cap_px))
+    def of(cls, design: TroughDesign, per_edge: int) -> _Model:
+        """Give the model of ``design`` with ``per_edge`` points on every facet edge."""
+        points = edge_points_world(design, per_edge)
+        along = np.isclose(points[:, :1], design.x_edges_m.reshape(1, -1)).any(axis=1)
+        return cls(points, along)
+
+    def take(self, mask: np.ndarray) -> _Model:
+        """Give the model of the points where ``mask`` (N,) holds."""
+        return _Model(self.points_m[mask], self.along[mask])
+
+
+@dataclass(frozen=True)
+class _DistanceMap:
+    """The two capped distance maps (along-axis features, others) with their gradients,
+    stacked so that one remap samples a map and its slope.
+
+    Attributes
+    ----------
+    stacks : (2, h, w, 3) float32 ndarray
+        Per map: distance (px), and its derivatives along u and v (px per px).
+    """
+
+    stacks: np.ndarray
+
+    @classmethod
+    def of(cls, dist: np.ndarray) -> _DistanceMap:
+        """Give the maps of ``dist`` (2, h, w), as from detect.preprocess.edge_distance_map."""
         # Central differences: bilinear sampling of them is the slope the least squares
         # sees between pixel centres, to within the map's own staircase.
-        du = cv2.Sobel(capped, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
-        dv = cv2.Sobel(capped, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
-        return cls(cv2.merge([capped, du, dv]), float(cap_px))
+        return cls(
+            np.stack([
+                cv2.merge([
+                    d, cv2.Sobel(d, cv2.CV_32F, 1, 0, ksize=1, scale=0.5),
+                    cv2.Sobel(d, cv2.CV_32F, 0, 1, ksize=1, scale=0.5),
+                ])
+                for d in dist
+            ])
+        )  # fmt: skip
 
-    def sample(self, uv_px: np.ndarray) -> np.ndarray:
-        """Give distance and gradient at pixels ``uv_px`` (N, 2), shape (N, 3); points
-        outside the picture get the cap and no slope."""
-        h, w = self.stack.shape[:2]
-        inside = _inside(uv_px, w, h)
+    @property
+    def size(self) -> tuple[int, int]:
+        """Give the maps' (w, h) in pixels."""
+        return self.stacks.shape[2], self.stacks.shape[1]
+
+    def sample(self, uv_px: np.ndarray, along: np.ndarray, cap_px: float) -> np.ndarray:
+        """Give distance and gradient at pixels ``uv_px`` (N, 2), shape (N, 3), from the
+        along-axis map where ``along`` (N,) holds; capped at ``cap_px`` (no slope there),
+        which points outside the picture pay."""
+        inside = _inside(uv_px, *self.size)
         out = np.zeros((len(uv_px), 3), np.float64)
-        out[:, 0] = self.cap_px
-        if inside.any():
-            m = uv_px[inside].astype(np.float32).reshape(1, -1, 2)
-            out[inside] = cv2.remap(self.stack, m[..., 0], m[..., 1], cv2.INTER_LINEAR)[0]
+        for k, mine in enumerate((along, ~along)):
+            pick = inside & mine
+            if pick.any():
+                m = uv_px[pick].astype(np.float32).reshape(1, -1, 2)
+                out[pick] = cv2.remap(self.stacks[k], m[..., 0], m[..., 1], cv2.INTER_LINEAR)[0]
+        capped = ~inside | (out[:, 0] >= cap_px)
+        out[capped] = (cap_px, 0.0, 0.0)
         return out
 
 
@@ -150,15 +195,16 @@ def _left_jacobian(rotvec: np.ndarray) -> np.ndarray:
 
 
 def _residual_jacobian(
-    camera: Camera, points_cam: np.ndarray, dmap: _DistanceMap, x: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Give the capped distances (N,) of camera-frame points (N, 3) moved by the update
-    ``x`` (rotation vector, rad; translation, m; applied in the camera frame), and their
-    derivatives with respect to ``x``, shape (N, 6)."""
+    camera: Camera, points_cam: np.ndarray, along: np.ndarray, dmap: _DistanceMap,
+    cap_px: float, x: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Give the capped distances (N,) of camera-frame model points (N, 3) moved by the
+    update ``x`` (rotation vector, rad; translation, m; applied in the camera frame), and
+    their derivatives with respect to ``x``, shape (N, 6); ``along`` (N,) as _Model's."""
     turned = points_cam @ Rigid3.from_rotvec(x[:3], np.zeros(3)).rotation.T
     moved = turned + x[3:]
     uv = _project_cam(camera, moved)
-    sampled = dmap.sample(uv)
+    sampled = dmap.sample(uv, along, cap_px)
     jac = np.zeros((len(moved), 6))
     seen = uv[:, 0] > -1e5
     if seen.any():
@@ -170,41 +216,81 @@ def _residual_jacobian(
     return sampled[:, 0], jac
 
 
+def _levenberg_marquardt(
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], scale: float,
+    iterations: int,
+) -> np.ndarray:  # fmt: skip
+    """Give the update (6,) that minimises the soft-L1 cost of ``evaluate``'s residuals.
+
+    ``evaluate(x)`` gives the residuals (N,) and their Jacobian (N, 6); ``scale`` is where
+    the loss turns from quadratic to linear (px). Each iteration reweights the normal
+    equations by the loss (iteratively reweighted least squares) and damps them on their
+    diagonal, so the units of rotation and translation need no scaling. scipy's
+    least_squares does the same at several times the overhead per step, for the few
+    hundred points here.
+    """
+
+    def cost(r: np.ndarray) -> float:
+        return float(np.sum(np.sqrt(1.0 + (r / scale) ** 2) - 1.0))
+
+    x = np.zeros(6)
+    r, jac = evaluate(x)
+    current = cost(r)
+    damping = 1e-3
+    for _ in range(iterations):
+        weight = 1.0 / np.sqrt(1.0 + (r / scale) ** 2)
+        normal = jac.T @ (weight[:, None] * jac)
+        gradient = jac.T @ (weight * r)
+        diagonal = np.diag(normal) + 1e-12
+        step = -np.linalg.solve(normal + damping * np.diag(diagonal), gradient)
+        r_new, jac_new = evaluate(x + step)
+        new = cost(r_new)
+        if new < current:
+            x, r, jac = x + step, r_new, jac_new
+            converged = current - new < 1e-6 * current
+            current = new
+            damping = max(damping / 3.0, 1e-7)
+            if converged:
+                break
+        else:
+            damping *= 4.0
+            if damping > 1e6:
+                break
+    return x
+
+
 def _refine(
-    camera: Camera, pose: Rigid3, points: np.ndarray, dmap: _DistanceMap
-) -> tuple[Rigid3, float]:
-    """Give ``pose`` moved to bring its model points onto the map's features, with
+    camera: Camera, pose: Rigid3, model: _Model, dmap: _DistanceMap, cap_px: float,
+    iterations: int = 30,
+) -> tuple[Rigid3, float]:  # fmt: skip
+    """Give ``pose`` moved to bring the model onto the maps' features, with
     :func:`_score`'s cost; the update's Jacobian is analytic (the map's slope chained
     with the projection's)."""
     # Only the points inside the picture at the start are fitted. Points that enter it
     # later would pay less than the cap on any clutter, and the fit would shrink the
     # model (raise the camera) to gather them; points far out of view cost time only.
-    h, w = dmap.stack.shape[:2]
-    inside = _inside(_project(camera, pose, points), w, h)
-    fitted = points[inside] if inside.sum() >= 20 else points
-    points_cam = pose.apply(fitted)
-    res = least_squares(
-        lambda x: _residual_jacobian(camera, points_cam, dmap, x)[0], np.zeros(6),
-        jac=lambda x: _residual_jacobian(camera, points_cam, dmap, x)[1],
-        method="trf", loss="soft_l1", f_scale=dmap.cap_px / 6.0,
-        x_scale=np.r_[np.full(3, 1e-3), np.full(3, 1e-2)], max_nfev=60,
+    inside = _inside(_project(camera, pose, model.points_m), *dmap.size)
+    fitted = model.take(inside) if inside.sum() >= 20 else model
+    points_cam = pose.apply(fitted.points_m)
+    x = _levenberg_marquardt(
+        lambda x: _residual_jacobian(camera, points_cam, fitted.along, dmap, cap_px, x),
+        cap_px / 6.0, iterations,
     )  # fmt: skip
-    out = Rigid3.from_rotvec(res.x[:3], res.x[3:]) * pose
-    return out, _score(camera, out, points, dmap)
+    out = Rigid3.from_rotvec(x[:3], x[3:]) * pose
+    return out, _score(camera, out, model, dmap, cap_px)
 
 
-def _score(camera: Camera, pose: Rigid3, points: np.ndarray, dmap: _DistanceMap) -> float:
+def _score(camera: Camera, pose: Rigid3, model: _Model, dmap: _DistanceMap, cap_px: float) -> float:
     """Give the mean capped distance (px) of the model points inside the picture.
 
     Points outside are not scored, as in the translation search, so poses that show
     different parts of a long collector compare fairly.
     """
-    uv = _project(camera, pose, points)
-    h, w = dmap.stack.shape[:2]
-    inside = _inside(uv, w, h)
+    uv = _project(camera, pose, model.points_m)
+    inside = _inside(uv, *dmap.size)
     if inside.sum() < 20:
         return float("inf")
-    return float(np.mean(dmap.sample(uv[inside])[:, 0]))
+    return float(np.mean(dmap.sample(uv[inside], model.along[inside], cap_px)[:, 0]))
 
 
 def _box_count(
@@ -233,7 +319,7 @@ def _box_count(
 
 
 def _shift_search(
-    camera: Camera, pose: Rigid3, points: np.ndarray, dist: np.ndarray, cap: float,
+    camera: Camera, pose: Rigid3, model: _Model, dist: np.ndarray, cap: float,
     min_inside: float = 0.3, max_shift: float = 0.5,
 ) -> tuple[list[Rigid3], float]:  # fmt: skip
     """Give ``pose`` turned, and moved, so that its edge model best matches in image
@@ -246,8 +332,8 @@ def _shift_search(
     Every shift is scored at once (OpenCV's DFT correlation, several times faster than
     scipy's); the cost is the mean capped distance over the model points.
     """
-    uv = _project(camera, pose, points, reach=1.4)
-    h, w = dist.shape
+    uv = _project(camera, pose, model.points_m, reach=1.4)
+    h, w = dist.shape[1:]
     ok = (uv[:, 0] > -w / 2) & (uv[:, 0] < 1.5 * w) & (uv[:, 1] > -h / 2) & (uv[:, 1] < 1.5 * h)
     if ok.sum() < 10:
         return [pose], float(cap)
@@ -255,20 +341,22 @@ def _shift_search(
     origin = pts.min(axis=0)
     pts -= origin
     size = pts.max(axis=0) + 1
-    impulse = np.zeros((size[1], size[0]), np.float32)
-    np.add.at(impulse, (pts[:, 1], pts[:, 0]), 1.0)
+    # One impulse picture per map: along-axis points against along-axis features.
+    impulses = np.zeros((2, size[1], size[0]), np.float32)
+    np.add.at(impulses, (np.where(model.along[ok], 0, 1), pts[:, 1], pts[:, 0]), 1.0)
     # Cost of shift d = sum over points of dist[p + d], for shifts up to max_shift of the
     # picture (the prior is good to a third of it): the correlation runs on the model's
     # box grown by that much, filled with the cap outside the picture.
     mx, my = int(max_shift * w), int(max_shift * h)
     x0, y0 = int(origin[0]) - mx, int(origin[1]) - my
     big_w, big_h = int(size[0]) + 2 * mx, int(size[1]) + 2 * my
-    window = np.full((big_h, big_w), cap, np.float32)
+    window = np.full((2, big_h, big_w), cap, np.float32)
     xa, xb = max(x0, 0), min(x0 + big_w, w)
     ya, yb = max(y0, 0), min(y0 + big_h, h)
     if xb > xa and yb > ya:
-        window[ya - y0 : yb - y0, xa - x0 : xb - x0] = dist[ya:yb, xa:xb]
-    total = cv2.matchTemplate(window, impulse, cv2.TM_CCORR)
+        window[:, ya - y0 : yb - y0, xa - x0 : xb - x0] = dist[:, ya:yb, xa:xb]
+    total = sum(cv2.matchTemplate(window[k], impulses[k], cv2.TM_CCORR) for k in range(2))
+    impulse = impulses.sum(axis=0)
     # Only points inside the picture are scored, by their mean distance: a plain sum
     # favours shifts that crowd the model's dense far end into the picture (clutter
     # there is close to any point), and carries a long collector off along itself.
@@ -286,29 +374,35 @@ def _shift_search(
     turned = Rigid3(rot.rotation, np.zeros(3)) * pose
     # The same image shift is a drone off its GNSS position as well: moved parallel to the
     # image at the trough's depth, the rim and the vertex shift by different amounts.
-    depth = float(np.median(pose.apply(points)[ok][:, 2]))
+    depth = float(np.median(pose.apply(model.points_m[ok])[:, 2]))
     moved = Rigid3(np.eye(3), np.array([du / camera.fx, dv / camera.fy, 0.0]) * depth) * pose
     return [turned, moved], float(mean[iy, ix])
 
 
-def _starts(
-    prior: Rigid3, points: np.ndarray, config: CoarseConfig, across_m: float = 0.0
-) -> list[Rigid3]:
+def _starts(prior: Rigid3, model: _Model, config: CoarseConfig) -> list[Rigid3]:
     """Give the prior turned about the optical axis and moved along it (the FFT search
     covers image translation only; heading and height errors change the picture's scale
-    and rotation), with the camera moved ``across_m`` across the trough."""
-    depth = float(np.median(prior.apply(points)[:, 2]))
+    and rotation), nearest the prior first."""
+    depth = float(np.median(prior.apply(model.points_m)[:, 2]))
+    reach = config.depth_sigmas * config.prior_sigma_m
+    # Scales of the picture from the camera moved back by ``reach`` to moved in by it (at
+    # most to half the depth), in even steps of log scale.
+    lo = np.log(depth / (depth + reach)) / np.log(config.scale_step)
+    hi = np.log(depth / max(depth - reach, 0.5 * depth)) / np.log(config.scale_step)
+    steps = sorted(range(round(lo), round(hi) + 1), key=abs)
     out = []
-    for dy in config.along_m if across_m == 0.0 else (0.0,):
-        # Moving the camera along the trough changes the parallax of an oblique view,
-        # which no image translation reproduces; whole columns are the column test's.
-        base = prior * Rigid3(np.eye(3), np.array([-across_m, -dy, 0.0]))
-        for roll in config.roll_deg:
+    for k in steps:
+        move = Rigid3(np.eye(3), np.array([0.0, 0.0, depth * (config.scale_step**-k - 1.0)]))
+        for roll in sorted(config.roll_deg, key=abs):
             turn = Rigid3.from_rotvec(np.array([0.0, 0.0, np.radians(roll)]), np.zeros(3))
-            for scale in config.scales:
-                move = Rigid3(np.eye(3), np.array([0.0, 0.0, depth * (1.0 / scale - 1.0)]))
-                out.append(move * turn * base)
+            out.append(move * turn * prior)
     return out
+
+
+def _prior_cost(pose: Rigid3, prior: Rigid3, config: CoarseConfig) -> float:
+    """Give what ``pose`` pays (px) for its camera centre's distance from the prior's."""
+    off = np.linalg.norm(pose.centre() - prior.centre()) / config.prior_sigma_m
+    return config.prior_weight_px * float(off) ** 2
 
 
 def coarse_pose(
@@ -331,45 +425,38 @@ def coarse_pose(
         ``cam_from_world`` from the drone.
     """
     cam_r = camera.scaled(factor)
-    dist = edge_distance_map(reduced, config.wide_cap_px)
-    points = edge_points_world(design, config.points_per_edge)
-    # The translation search runs on a picture about 500 px long (at most half the reduced
-    # one): several times cheaper, and the wide cap gives it a basin a rotated or
-    # rescaled model still falls into.
+    # The trough axis's vanishing point from the prior: its few degrees off turn the
+    # axis's direction in the picture by about as much, well inside the tolerance.
+    vanishing = cam_r.matrix() @ prior.rotation[:, 1]
+    dist = edge_distance_map(reduced, config.wide_cap_px, vanishing, config.along_tol_deg)
+    model = _Model.of(design, config.points_per_edge)
+    # The translation search, and a quick refinement of each of its readings, run on a
+    # picture about 500 px long (at most half the reduced one): several times cheaper, and
+    # the wide cap gives it a basin a rotated or rescaled model still falls into.
     sf = min(0.5, config.search_px / max(reduced.shape))
-    half = cv2.resize(dist, None, fx=sf, fy=sf, interpolation=cv2.INTER_AREA) * sf
+    half = np.stack([cv2.resize(d, None, fx=sf, fy=sf, interpolation=cv2.INTER_AREA) for d in dist])
+    half *= sf
     cam_h = camera.scaled(factor * sf)
     cap_h = config.wide_cap_px * sf
-    wide = _DistanceMap.of(dist, config.wide_cap_px)
-    narrow = _DistanceMap.of(dist, config.cap_px)
-    best: tuple[Rigid3, float] | None = None
-    # The prior as it is first; starts moved across the trough only when none fits (the
-    # rim's parallax against the vertex grows with the GNSS error across it: et150-lawnmower
-    # view 8, 3.7 m off, fitted from neither reading).
-    for across in (0.0, *config.across_m):
-        if best is not None and best[1] <= config.second_reading_cost_px:
-            break
-        scored = [
-            _shift_search(cam_h, start, points, half, cap_h)
-            for start in _starts(prior, points, config, across)
-        ]
-        scored.sort(key=lambda r: r[1])
-        # The turned reading first (it fits a gimbal error, and every good view so far);
-        # the moved one (a GNSS error of metres seen from 10 m) only when no turned start
-        # fits.
-        for reading in range(2):
-            if reading > 0 and best is not None and best[1] <= config.second_reading_cost_px:
-                break
-            for candidates, _ in scored[: config.refine_best if across == 0.0 else 1]:
-                if reading >= len(candidates):
-                    continue
-                start = candidates[reading]
-                pose, _ = _refine(cam_r, start, points, wide)
-                pose, cost = _refine(cam_r, pose, points, narrow)
-                if best is None or cost < best[1]:
-                    best = (pose, cost)
+    half_map = _DistanceMap.of(half)
+    quick_model = _Model.of(design, config.quick_points_per_edge)
+    quick = []
+    for start in _starts(prior, model, config):
+        readings, _ = _shift_search(cam_h, start, model, half, cap_h)
+        for reading in readings:
+            pose, cost = _refine(cam_h, reading, quick_model, half_map, cap_h, config.quick_steps)
+            quick.append((cost / sf + _prior_cost(pose, prior, config), pose))
+    quick.sort(key=lambda r: r[0])
+    dmap = _DistanceMap.of(dist)
+    best: tuple[float, Rigid3, float] | None = None
+    for _, start in quick[: config.refine_best]:
+        pose, _ = _refine(cam_r, start, model, dmap, config.wide_cap_px)
+        pose, cost = _refine(cam_r, pose, model, dmap, config.cap_px)
+        total = cost + _prior_cost(pose, prior, config)
+        if np.isfinite(cost) and (best is None or total < best[0]):
+            best = (total, pose, cost)
     if best is None:
         return CoarsePose(None, float("inf"), "no start for the coarse search")
     # The grid repeats along the trough: which column offset is right is decided later,
     # from sub-pixel corners (recon.column_check), not from this coarse edge match.
-    return CoarsePose(best[0], best[1], "")
+    return CoarsePose(best[1], best[2], "")

@@ -19,7 +19,7 @@ import numpy as np
 
 from detect.preprocess import read_grey
 from recon.camera import Camera
-from recon.coarse_pose import coarse_pose
+from recon.coarse_pose import CoarseConfig, coarse_pose
 from recon.column_check import column_pitch_m, shifted
 from recon.transforms import Rigid3
 from scenes.config import load_scene, preset_names
@@ -62,7 +62,7 @@ def corner_error_px(
     return best
 
 
-def bench_preset(name: str) -> list[dict]:
+def bench_preset(name: str, coarse: CoarseConfig = CoarseConfig()) -> list[dict]:
     """Give one row per bench view of preset ``name``: error (px), column shift, time (s)."""
     config, folder = load_scene(name)
     scene = build_scene(config, folder)
@@ -77,7 +77,7 @@ def bench_preset(name: str) -> list[dict]:
         grey = read_grey(path)
         prior = scene.prior_cam_from_world[i]
         t0 = time.perf_counter()
-        result = coarse_pose(grey.reduced, grey.factor, scene.camera, scene.design, prior)
+        result = coarse_pose(grey.reduced, grey.factor, scene.camera, scene.design, prior, coarse)
         dt = time.perf_counter() - t0
         truth = scene.cam_from_world[i]
         if result.pose is None:
