@@ -92,8 +92,13 @@ def _measure(
 
 
 def quick(corners: CornerConfig) -> CornerConfig:
-    """Give ``corners`` without the edge-model fit: centroids are enough to fix a pose."""
-    return replace(corners, edge_fit=replace(corners.edge_fit, enabled=False))
+    """Give ``corners`` without the edge-model fit and with single profiles: centroids are
+    enough to fix a pose, and cost a fifth."""
+    return replace(
+        corners,
+        edge_fit=replace(corners.edge_fit, enabled=False),
+        profile=replace(corners.profile, strip_px=0.0),
+    )
 
 
 def _pnp(
