@@ -32,6 +32,8 @@ class HoughGridConfig:
 
     blur_sigma_px: float = 1.0  # Gaussian blur before binarising (sensor noise)
     blackhat_px: int = 7  # black-hat kernel: dark lines narrower than this are gaps
+    min_blackhat: float = 1.0  # grey levels: weaker dark lines are not gaps
+    min_piece_px: int = 15  # shorter pieces of dark line are specks, not gaps
     open_px: int = 3  # opening of the facet mask: specks of ground and noise go
     close_px: int = 31  # closing over the widest gap: the collector's silhouette
     min_votes_share: float = 0.04  # Hough votes, as a share of the image's long side
@@ -45,6 +47,7 @@ class HoughGridConfig:
     window_share: float = 0.3  # crossing window radius, share of the local line spacing
     window_max_px: float = 60.0  # ... at most
     normal_tolerance_deg: float = 20.0  # edge pixels turned more from a line are not its
+    junction_px: float = 5.0  # edge pixels this near a crossing are not fitted
     min_arm_px: int = 8  # edge pixels per line in a crossing's window, to keep the crossing
     min_lines: int = 2  # per family, for a grid
     min_contrast_sigmas: float = 6.0  # mirrors and ground differ by this many noise sigmas
@@ -134,8 +137,10 @@ def _robust_spread(values: np.ndarray) -> tuple[float, float]:
     return median, 1.4826 * float(np.median(np.abs(values - median)))
 
 
-def facet_mask(undistorted: np.ndarray, config: HoughGridConfig) -> np.ndarray | None:
-    """Give the binarised picture the edges are taken from: facets 255, all else 0.
+def facet_masks(
+    undistorted: np.ndarray, config: HoughGridConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Give the binarised pictures the edges are taken from: facets 255, all else 0.
 
     Each step of the reference study's denoising is there for a reason:
 
@@ -144,7 +149,7 @@ def facet_mask(undistorted: np.ndarray, config: HoughGridConfig) -> np.ndarray |
       and split Otsu's classes.
     - Otsu binarisation of the blurred picture: mirrors against ground and gaps, with no
       hand-set threshold (the mirrors' brightness depends on what they reflect).
-    - black-hat (closing minus picture) and its own Otsu level: the gaps between facets
+    - black-hat (closing minus picture) above its noise: the gaps between facets
       are lines darker than the mirrors on both sides and often too thin (a centimetre at
       15 m is under a reduced pixel) for the plain threshold to split the facets; black-hat
       keeps exactly such thin dark lines and drops slow brightness changes (reflections,
@@ -159,8 +164,9 @@ def facet_mask(undistorted: np.ndarray, config: HoughGridConfig) -> np.ndarray |
 
     Returns
     -------
-    (h, w) uint8 ndarray or None
-        None when the two classes barely differ (no mirrors against ground).
+    three (h, w) uint8 ndarrays or None
+        The mirrors read as the brighter class and as the darker one, and the thin dark
+        lines; None when the two classes barely differ (no mirrors against ground).
     """
     blurred = cv2.GaussianBlur(undistorted, (0, 0), config.blur_sigma_px)
     level, bright = cv2.threshold(blurred, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
@@ -170,23 +176,45 @@ def facet_mask(undistorted: np.ndarray, config: HoughGridConfig) -> np.ndarray |
     if contrast < config.min_contrast_sigmas * noise_sigma(undistorted):
         return None
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (config.blackhat_px, config.blackhat_px))
-    blackhat = cv2.morphologyEx(blurred, cv2.MORPH_BLACKHAT, kernel)
-    level, _ = cv2.threshold(blackhat, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-    # On a noisy picture Otsu splits the noise itself: the level must also clear the
-    # response's spread over the plain areas that fill most of it.
+    # In floating point: the faint gaps are a grey level or two deep at the reduced scale.
+    smooth = cv2.GaussianBlur(undistorted.astype(np.float32), (0, 0), config.blur_sigma_px)
+    blackhat = cv2.morphologyEx(smooth, cv2.MORPH_BLACKHAT, kernel)
+    # The level is the response's noise over the plain areas that fill most of the
+    # picture, not an Otsu split of the response: where a receiver or a shadow edge is in
+    # view, Otsu's level lies above the faint gaps (et150-orbit: 18 against gaps of 5-15).
     median, spread = _robust_spread(blackhat[::4, ::4].astype(np.float32))
-    gaps = blackhat > max(level, 3.0, median + 6.0 * spread)
-    mask = np.where(gaps, 0, bright).astype(np.uint8)
+    level = max(config.min_blackhat, median + 6.0 * spread)
+    gaps = _long_only((blackhat > level).astype(np.uint8) * 255, config.min_piece_px) > 0
     opening = cv2.getStructuringElement(cv2.MORPH_RECT, (config.open_px, config.open_px))
-    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, opening)
+    # Mirrors are brighter than the ground when they reflect the sky and darker when they
+    # reflect the ground or lie in shade: both readings are given.
+    masks = tuple(
+        cv2.morphologyEx(np.where(gaps, 0, cls).astype(np.uint8), cv2.MORPH_OPEN, opening)
+        for cls in (bright, 255 - bright)
+    )
+    return masks[0], masks[1], gaps.astype(np.uint8) * 255
 
 
-def _centre_lines(mask: np.ndarray, valid: np.ndarray, config: HoughGridConfig) -> np.ndarray:
+def _long_only(lines: np.ndarray, min_length_px: int) -> np.ndarray:
+    """Give the thin-line mask without pieces shorter than ``min_length_px`` (specks of
+    the edges' pixel staircase and of texture: gaps are long)."""
+    _, label, stats, _ = cv2.connectedComponentsWithStats(lines, connectivity=8)
+    size = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
+    keep = size >= min_length_px
+    keep[0] = False
+    return np.where(keep[label], 255, 0).astype(np.uint8)
+
+
+def _centre_lines(
+    mask: np.ndarray, thin: np.ndarray, valid: np.ndarray, config: HoughGridConfig
+) -> np.ndarray:
     """Give the gap centre lines and the collector's outline, one pixel wide.
 
     A gap has two flanks, and Canny on the mask gives both: the centre line is wanted.
     The mask closed over the widest gap is the collector's silhouette: Canny on it gives
-    its outer edges (once each), and the gaps inside it, thinned, their centre lines.
+    its outer edges (once each), and the gaps inside it, thinned, their centre lines. The
+    thin dark lines are thinned wherever they are: where mirrors are part bright and part
+    dark, the gaps between them lie in neither class's silhouette.
 
     Returns
     -------
@@ -197,7 +225,7 @@ def _centre_lines(mask: np.ndarray, valid: np.ndarray, config: HoughGridConfig) 
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
     silhouette = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
     outline = cv2.Canny(silhouette, 50, 150)
-    gaps = cv2.bitwise_and(silhouette, cv2.bitwise_not(mask))
+    gaps = cv2.bitwise_or(cv2.bitwise_and(silhouette, cv2.bitwise_not(mask)), thin)
     lines = cv2.bitwise_or(outline, cv2.ximgproc.thinning(gaps))
     lines[~valid] = 0
     return lines
@@ -424,7 +452,9 @@ def _refine_crossing(
             return None
         vv, uu = np.nonzero(edges[v0:v1, u0:u1])
         uv = np.stack([uu + u0, vv + v0], 1).astype(np.float64)
-        inside = np.linalg.norm(uv - point, axis=1) <= radius_px
+        # Pixels at the junction itself have no one direction; they are left out.
+        reach = np.linalg.norm(uv - point, axis=1)
+        inside = (reach <= radius_px) & (reach >= config.junction_px)
         uv, ang = uv[inside], normal_rad[vv[inside] + v0, uu[inside] + u0]
         local = [_local_line(uv, ang, line, config) for line in lines]
         if local[0] is None or local[1] is None:
@@ -472,6 +502,32 @@ def _distort(
     return uv.reshape(-1, 2)
 
 
+def _grid_of(
+    mask: np.ndarray, thin: np.ndarray, valid: np.ndarray, config: HoughGridConfig
+) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray] | str:
+    """Give the line families of one reading of the mirrors and their crossings
+    (undistorted px, (M, 2), and lattice ids, (M, 2)), or why there are none."""
+    edges = _centre_lines(mask, thin, valid, config)
+    normal_rad = _orientation(edges)
+    raw_lines = _hough(edges, config)
+    families = _families(raw_lines, config)
+    if isinstance(families, str):
+        return families
+    ev, eu = np.nonzero(edges)
+    edge_uv = np.stack([eu, ev], 1).astype(np.float64)
+    edge_normal = normal_rad[ev, eu]
+    lines = (
+        _family_lines(raw_lines[families[0]], edge_uv, edge_normal, config),
+        _family_lines(raw_lines[families[1]], edge_uv, edge_normal, config),
+    )
+    if min(len(f) for f in lines) < config.min_lines:
+        return f"{len(lines[0])} and {len(lines[1])} gap lines"
+    uv_und, ij = _crossings(lines, edges, normal_rad, valid, config)
+    if len(uv_und) == 0:
+        return "the gap lines do not cross on edges"
+    return lines, uv_und, ij
+
+
 def find_grid(
     reduced: np.ndarray,
     camera_matrix: np.ndarray,
@@ -501,24 +557,16 @@ def find_grid(
     camera_matrix = np.asarray(camera_matrix, np.float64).reshape(3, 3)
     dist_coeffs = np.asarray(dist_coeffs, np.float64).reshape(-1)
     undistorted, valid = _undistort(reduced, camera_matrix, dist_coeffs)
-    mask = facet_mask(undistorted, config)
-    if mask is None:
+    masks = facet_masks(undistorted, config)
+    if masks is None:
         return _no_grid("no facet grid: no contrast between mirrors and ground")
-    edges = _centre_lines(mask, valid, config)
-    normal_rad = _orientation(edges)
-    raw_lines = _hough(edges, config)
-    families = _families(raw_lines, config)
-    if isinstance(families, str):
-        return _no_grid(f"no facet grid: {families}")
-    ev, eu = np.nonzero(edges)
-    edge_uv = np.stack([eu, ev], 1).astype(np.float64)
-    edge_normal = normal_rad[ev, eu]
-    lines = tuple(_family_lines(raw_lines[f], edge_uv, edge_normal, config) for f in families)
-    if min(len(f) for f in lines) < config.min_lines:
-        return _no_grid(f"no facet grid: {len(lines[0])} and {len(lines[1])} gap lines")
-    uv_und, ij = _crossings((lines[0], lines[1]), edges, normal_rad, valid, config)
-    if len(uv_und) == 0:
-        return _no_grid("no facet grid: the gap lines do not cross on edges")
+    # Each reading of the mirrors (brighter or darker than the ground) is tried; the one
+    # whose lines cross more often is the grid.
+    found = [_grid_of(mask, masks[2], valid, config) for mask in masks[:2]]
+    found = [g for g in found if not isinstance(g, str)] or found
+    if all(isinstance(g, str) for g in found):
+        return _no_grid(f"no facet grid: {found[0]}")
+    lines, uv_und, ij = max(found, key=lambda g: len(g[2]))
     log.debug("hough grid: %d x %d lines, %d crossings", len(lines[0]), len(lines[1]), len(ij))
     uv = _distort(uv_und, camera_matrix, dist_coeffs)
-    return HoughGrid((lines[0], lines[1]), uv, uv_und, ij)
+    return HoughGrid(lines, uv, uv_und, ij)
