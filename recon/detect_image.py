@@ -18,7 +18,7 @@ Pipeline (reference study, with the prediction method as the main path):
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +60,29 @@ class DetectConfig:
     # pose's reprojection (0: not), kept if they agree with it this closely.
     second_look_px: float = 1.0
     second_look_agree_px: float = 0.35
+
+    @classmethod
+    def from_dict(cls, data: dict) -> DetectConfig:
+        """Give the config of a ``[detection]`` table: this class's plain settings
+        (``prior_sigma_m``, ``min_confidence``, ...); unknown keys raise ValueError."""
+        plain = {f.name for f in fields(cls) if f.type in ("float", "int", "tuple[float, ...]")}
+        unknown = set(data) - plain
+        if unknown:
+            raise ValueError(
+                f"detection config: unknown keys {sorted(unknown)} (known: {sorted(plain)})"
+            )
+        data = dict(data)
+        if "search_px" in data:
+            data["search_px"] = tuple(float(v) for v in data["search_px"])
+        for key in data:
+            if key != "search_px" and not isinstance(data[key], int | float):
+                raise ValueError(f"detection config: {key} must be a number")
+        out = cls(**data)
+        if not 0.0 <= out.min_confidence <= 1.0:
+            raise ValueError("detection config: min_confidence must be in [0, 1]")
+        if out.prior_sigma_m <= 0:
+            raise ValueError("detection config: prior_sigma_m must be positive")
+        return out
 
 
 @dataclass(frozen=True)

@@ -99,8 +99,9 @@ def run_flight(
     timings = {}
     start = time.perf_counter()
     detections = detect_flight(
-        images, camera, design, priors, out / "cache", parallel, clicks=clicks
-    )
+        images, camera, design, priors, out / "cache", parallel, clicks=clicks,
+        config=config.detection,
+    )  # fmt: skip
     timings["detect_s"] = time.perf_counter() - start
     observations = Observations.concatenate([d.observations for d in detections])
     write_atomic(out / "observations.csv", observations.to_csv())

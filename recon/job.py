@@ -58,6 +58,7 @@ class DetectTask:
     cache_dir: str | None
     config_key: str
     clicked: Observations | None = None  # hand-clicked corners of this image
+    config: object = None  # recon.detect_image.DetectConfig; None: the defaults
 
 
 @dataclass(frozen=True)
@@ -126,7 +127,7 @@ def detect_task(task: DetectTask) -> ImageResult:
     import cv2
 
     from detect.preprocess import ImageReadError, grey_from_bytes
-    from recon.detect_image import detect_image
+    from recon.detect_image import DetectConfig, detect_image
 
     cv2.setNumThreads(1)  # one image per worker: threads would only fight over the cores
     name = Path(task.path).name
@@ -149,8 +150,9 @@ def detect_task(task: DetectTask) -> ImageResult:
         with threadpool_limits(limits=1):
             grey = grey_from_bytes(data, name)
             found = detect_image(
-                grey, name, task.camera, task.design, task.prior, clicked=task.clicked
-            )
+                grey, name, task.camera, task.design, task.prior,
+                task.config or DetectConfig(), clicked=task.clicked,
+            )  # fmt: skip
         result = ImageResult(name, found.observations, found.skipped)
     except ImageReadError as exc:
         result = ImageResult(name, Observations.empty((name,)), _short_reason(str(exc), name))
@@ -218,22 +220,27 @@ def detect_flight(
     parallel: Parallel | None = None,
     on_result: Callable[[ImageResult], None] | None = None,
     clicks: dict[str, Observations] | None = None,
+    config: object = None,
 ) -> list[ImageResult]:
     """Detect every image; give the results in the images' order.
 
     ``on_result`` is called as each image finishes (progress), in completion order;
-    ``clicks`` are hand-clicked corners per image name (recon.clicks).
+    ``clicks`` are hand-clicked corners per image name (recon.clicks); ``config`` is the
+    recon.detect_image.DetectConfig (None: the defaults).
     """
     from recon.detect_image import DetectConfig
 
     parallel = parallel or Parallel()
-    key = config_fingerprint(camera, design, DetectConfig())
+    config = config or DetectConfig()
+    key = config_fingerprint(camera, design, config)
     cache = None if cache_dir is None else str(cache_dir)
     if cache_dir is not None:
         Path(cache_dir).mkdir(parents=True, exist_ok=True)
     clicks = clicks or {}
     tasks = [
-        DetectTask(str(p), camera, design, priors.get(p.name), cache, key, clicks.get(p.name))
+        DetectTask(
+            str(p), camera, design, priors.get(p.name), cache, key, clicks.get(p.name), config
+        )
         for p in images
     ]
     runner = (

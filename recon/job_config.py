@@ -1,6 +1,10 @@
-"""The job's options from one TOML file: ``[reconstruction]`` and ``[analysis]`` tables.
+"""The job's options from one TOML file: ``[detection]``, ``[reconstruction]``, ``[analysis]``.
 
 Example::
+
+    [detection]               # recon.detect_image.DetectConfig (its plain settings)
+    prior_sigma_m = 3.0       # what the drone's position prior is good to (1 sigma)
+    min_confidence = 0.5      # corners below are not reported
 
     [reconstruction]          # recon.block.BlockConfig
     first_gate_px = 40.0
@@ -21,9 +25,10 @@ from pathlib import Path
 from recon.analysis import AnalysisConfig
 from recon.block import BlockConfig
 from recon.checks import InputError
+from recon.detect_image import DetectConfig
 from recon.pipeline import PipelineConfig
 
-_TABLES = {"reconstruction", "analysis", "colmap_check"}
+_TABLES = {"detection", "reconstruction", "analysis", "colmap_check"}
 
 
 @dataclass(frozen=True)
@@ -32,6 +37,7 @@ class JobConfig:
 
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
     analysis: AnalysisConfig = field(default_factory=AnalysisConfig)
+    detection: DetectConfig = field(default_factory=DetectConfig)
 
 
 def load_job_config(path: Path | None) -> JobConfig:
@@ -55,6 +61,7 @@ def load_job_config(path: Path | None) -> JobConfig:
     if unknown:
         raise InputError(f"{path}: unknown table or key {unknown[0]!r} (known: {sorted(_TABLES)})")
     try:
+        detection = DetectConfig.from_dict(data.get("detection", {}))
         block = BlockConfig.from_dict(data.get("reconstruction", {}))
         analysis = AnalysisConfig.from_dict(data.get("analysis", {}), source="analysis")
     except (ValueError, TypeError) as exc:
@@ -62,4 +69,4 @@ def load_job_config(path: Path | None) -> JobConfig:
     check = data.get("colmap_check", True)
     if not isinstance(check, bool):
         raise InputError(f"{path}: colmap_check must be true or false")
-    return JobConfig(PipelineConfig(block=block, colmap_check=check), analysis)
+    return JobConfig(PipelineConfig(block=block, colmap_check=check), analysis, detection)

@@ -101,6 +101,21 @@ def test_column_check_undoes_a_whole_column_shift(tmp_path, columns):
     assert all(true_score > v for k, v in verdict.scores.items() if k != -columns)
 
 
+def test_one_confidence_threshold_sets_what_is_reported():
+    scene = _scene(noise=0.1, shot_noise=0.05, blur_px=2.0)
+    grey = grey_from_bytes(render_image(scene, 0), "view 0")
+    args = (grey, "view 0", scene.camera, scene.design, scene.prior_cam_from_world[0])
+    every = detect_image(*args, replace(_linear_config(), min_confidence=0.0)).observations
+    threshold = float(np.median(every.confidence))
+    sure = detect_image(*args, replace(_linear_config(), min_confidence=threshold)).observations
+    assert np.all(sure.confidence >= threshold)
+    assert 0 < len(sure) == (every.confidence >= threshold).sum() < len(every)
+    # The same corners at the same pixels: the threshold only filters.
+    key = every.row * 100 + every.col * 4 + every.corner
+    pick = np.isin(key, sure.row * 100 + sure.col * 4 + sure.corner)
+    np.testing.assert_allclose(every.uv_px[pick], sure.uv_px)
+
+
 def test_no_trough_gives_no_corners_and_a_reason(tmp_path):
     scene = _scene()
     rng = np.random.default_rng(0)

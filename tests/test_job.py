@@ -84,6 +84,35 @@ def test_rerun_resumes_from_the_cache(flight, truth_detector, tmp_path):
     priors[name] = Rigid3(priors[name].rotation, priors[name].translation + 0.1)
     detect_flight(images, camera, design, priors, tmp_path / "cache", Parallel(progress=False))
     assert truth_detector[4:] == [name]
+    # Clicks on one image, and a changed detection setting for all, are new detections.
+    from dataclasses import replace
+
+    from recon.detect_image import DetectConfig
+
+    clicks = {images[0].name: truth_detector_clicks(images[0].name)}
+    cache, quiet = tmp_path / "cache", Parallel(progress=False)
+    detect_flight(images, camera, design, priors, cache, quiet, clicks=clicks)
+    assert truth_detector[5:] == [images[0].name]
+    detect_flight(
+        images,
+        camera,
+        design,
+        priors,
+        cache,
+        quiet,
+        config=replace(DetectConfig(), min_confidence=0.5),
+    )
+    assert sorted(truth_detector[6:]) == sorted(p.name for p in images)
+
+
+def truth_detector_clicks(name: str):
+    """Give one made-up click of ``name`` (the fake detector ignores it)."""
+    from detect.observations import Observations
+
+    one = np.zeros(1, np.int64)
+    return Observations(
+        (name,), one, one, one, one, np.ones((1, 2)), np.ones(1), np.full(1, "manual")
+    )
 
 
 def test_corrupt_image_is_skipped_and_named(flight, truth_detector, tmp_path):
@@ -228,10 +257,20 @@ def test_job_config_file(tmp_path):
     good = tmp_path / "job.toml"
     good.write_text(
         "[analysis]\nslope_error_mrad = 2.5\n[reconstruction.bundle]\nrobust_loss = 'cauchy'\n"
+        "[detection]\nprior_sigma_m = 3.5\nmin_confidence = 0.6\n"
     )
     config = load_job_config(good)
     assert config.analysis.slope_error_mrad == 2.5
     assert config.pipeline.block.bundle.robust_loss == "cauchy"
+    assert (config.detection.prior_sigma_m, config.detection.min_confidence) == (3.5, 0.6)
+    for table, match in (
+        ("[detection]\nprior_sigma = 3.0\n", r"bad\.toml: .*unknown keys \['prior_sigma'\]"),
+        ("[detection]\nmin_confidence = 2\n", r"bad\.toml: .*min_confidence must be in"),
+        ("[detection]\ncoarse = 1\n", r"bad\.toml: .*unknown keys \['coarse'\]"),
+    ):
+        (tmp_path / "bad.toml").write_text(table)
+        with pytest.raises(InputError, match=match):
+            load_job_config(tmp_path / "bad.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[analysis]\nslope_eror_mrad = 2.5\n")
     with pytest.raises(InputError, match=r"bad\.toml: .*slope_eror_mrad"):

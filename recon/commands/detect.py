@@ -20,6 +20,7 @@ from recon.commands.reconstruct import add_clicks_argument, load_clicks
 from recon.design import load_design
 from recon.detect_image import detect_image
 from recon.files import list_images, write_atomic
+from recon.job_config import load_job_config
 from recon.transforms import Rigid3
 
 log = logging.getLogger("troughscan")
@@ -67,6 +68,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--poses", type=Path, help="pose priors CSV (image,qw,...,tz)")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     add_clicks_argument(parser)
+    parser.add_argument(
+        "--config", type=Path,
+        help="job options TOML; its [detection] table applies (prior_sigma_m, min_confidence)",
+    )  # fmt: skip
     parser.add_argument("--overlay", action="store_true", help="also write OUT/overlay/<image>.jpg")
     parser.set_defaults(run=run)
 
@@ -78,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
     design = load_design(args.trough)
     priors = read_poses_csv(args.poses) if args.poses else {}
     clicks = load_clicks(images, design, args.clicks)
+    config = load_job_config(args.config).detection
     parts, skipped = [], []
     start = time.perf_counter()
     for i, path in enumerate(images, start=1):
@@ -86,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         except ImageReadError as exc:
             raise InputError(str(exc)) from None
         result = detect_image(
-            grey, path.name, camera, design, priors.get(path.name),
+            grey, path.name, camera, design, priors.get(path.name), config,
             clicked=clicks.get(path.name),
         )  # fmt: skip
         if result.skipped:
