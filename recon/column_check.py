@@ -37,7 +37,7 @@ class ColumnConfig:
     """Column-offset test settings."""
 
     shifts: int = 3  # farthest offset tried on either side of the fitted one
-    search_px: tuple[float, ...] = (4.0, 2.5)  # measuring passes for each hypothesis
+    search_px: tuple[float, ...] = (3.0,)  # measuring passes for each hypothesis
     huber_px: float = 0.7  # PnP refit of each hypothesis
     agree_px: float = 1.0  # a corner counts for a hypothesis if measured this near it
     min_margin: float = 3.0  # score (edges) by which the best offset must win ...
