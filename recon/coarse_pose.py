@@ -2,8 +2,13 @@
 
 A consumer drone's pose prior puts the collector metres and degrees from where it is;
 the facet grid repeats every column, so the search is global in image translation first
-(every shift scored at once by FFT) from a few starts turned about and moved along the
-optical axis, then local in the six pose parameters. The column offset is left to
+(every shift scored at once by FFT) from starts turned about and moved along the optical
+axis over the prior's depth error, each reading of it refined quickly on a small
+picture, and the best few refined in the six pose parameters on the reduced image.
+
+Edges along the trough axis are matched against image features along it, the others
+against the rest: clouds reflected in the mirrors are drawn out along the axis and would
+otherwise hold a shrunken model anywhere on the mirror. The column offset is left to
 recon.column_check: at this scale a grid shifted by a column fits about as well.
 """
 
@@ -28,7 +33,7 @@ class CoarseConfig:
     """Coarse pose search settings (pixels of the reduced image)."""
 
     cap_px: float = 12.0  # distance-map cap: edges farther count as missing
-    wide_cap_px: float = 30.0  # ... in the first, wide-basin stage
+    wide_cap_px: float = 30.0  # ... in the translation search and its quick refinement
     points_per_edge: int = 8
     along_tol_deg: float = 30.0  # an image feature this close to the axis runs along it
     prior_sigma_m: float = 3.0  # what the prior's position is trusted to, per axis
@@ -36,11 +41,11 @@ class CoarseConfig:
     # sigmas, in steps of this scale of the picture (the refinement's basin is about
     # +-10 % in scale).
     depth_sigmas: float = 2.0
-    scale_step: float = 1.15
-    roll_deg: tuple[float, ...] = (-4.0, 0.0, 4.0)  # starts turned about the optical axis
-    search_px: int = 500  # long side of the picture the translation search runs on
+    scale_step: float = 1.2
+    roll_deg: tuple[float, ...] = (-3.0, 3.0)  # starts turned about the optical axis
+    search_px: int = 350  # long side of the picture the translation search runs on
     quick_points_per_edge: int = 4  # model of the quick refinement on that picture
-    quick_steps: int = 8  # its iterations
+    quick_steps: int = 5  # its iterations
     refine_best: int = 3  # best quick refinements refined in full
     # A pose this far from the prior (in sigmas, squared) pays this much (px) on its mean
     # distance: a model shrunk into the clutter of clouds reflected in the mirrors fits as
@@ -87,51 +92,44 @@ class _Model:
 
 @dataclass(frozen=True)
 class _DistanceMap:
-    """The two capped distance maps (along-axis features, others) with their gradients,
-    stacked so that one remap samples a map and its slope.
+    """The two capped distance maps: to along-axis features, and to the others.
 
     Attributes
     ----------
-    stacks : (2, h, w, 3) float32 ndarray
-        Per map: distance (px), and its derivatives along u and v (px per px).
+    maps : (2, h, w) float32 ndarray
+        Distances (px), as from detect.preprocess.edge_distance_map.
     """
 
-    stacks: np.ndarray
-
-    @classmethod
-    def of(cls, dist: np.ndarray) -> _DistanceMap:
-        """Give the maps of ``dist`` (2, h, w), as from detect.preprocess.edge_distance_map."""
-        # Central differences: bilinear sampling of them is the slope the least squares
-        # sees between pixel centres, to within the map's own staircase.
-        return cls(
-            np.stack([
-                cv2.merge([
-                    d, cv2.Sobel(d, cv2.CV_32F, 1, 0, ksize=1, scale=0.5),
-                    cv2.Sobel(d, cv2.CV_32F, 0, 1, ksize=1, scale=0.5),
-                ])
-                for d in dist
-            ])
-        )  # fmt: skip
+    maps: np.ndarray
 
     @property
     def size(self) -> tuple[int, int]:
         """Give the maps' (w, h) in pixels."""
-        return self.stacks.shape[2], self.stacks.shape[1]
+        return self.maps.shape[2], self.maps.shape[1]
 
     def sample(self, uv_px: np.ndarray, along: np.ndarray, cap_px: float) -> np.ndarray:
-        """Give distance and gradient at pixels ``uv_px`` (N, 2), shape (N, 3), from the
-        along-axis map where ``along`` (N,) holds; capped at ``cap_px`` (no slope there),
-        which points outside the picture pay."""
+        """Give distance and gradient (px per px along u and v) at pixels ``uv_px`` (N, 2),
+        shape (N, 3), from the along-axis map where ``along`` (N,) holds; capped at
+        ``cap_px`` (no slope there), which points outside the picture pay."""
         inside = _inside(uv_px, *self.size)
         out = np.zeros((len(uv_px), 3), np.float64)
         for k, mine in enumerate((along, ~along)):
             pick = inside & mine
-            if pick.any():
-                m = uv_px[pick].astype(np.float32).reshape(1, -1, 2)
-                out[pick] = cv2.remap(self.stacks[k], m[..., 0], m[..., 1], cv2.INTER_LINEAR)[0]
+            if not pick.any():
+                continue
+            # The point and its four neighbours a pixel away in one remap: central
+            # differences of the bilinear map, the slope the least squares sees.
+            uv = uv_px[pick].astype(np.float32)[None] + _NEIGHBOURS_PX[:, None]
+            d = cv2.remap(self.maps[k], uv[..., 0], uv[..., 1], cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+            out[pick] = np.stack([d[0], 0.5 * (d[1] - d[2]), 0.5 * (d[3] - d[4])], axis=1)
         capped = ~inside | (out[:, 0] >= cap_px)
         out[capped] = (cap_px, 0.0, 0.0)
         return out
+
+
+# Offsets (px) of a point and its neighbours for the map's central differences.
+_NEIGHBOURS_PX = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], np.float32)
 
 
 def _inside(uv_px: np.ndarray, w: int, h: int) -> np.ndarray:
@@ -167,18 +165,6 @@ def _project_cam(camera: Camera, points_cam: np.ndarray, reach: float = 1.0) -> 
     return uv
 
 
-def _pixel_jacobian(camera: Camera, points_cam: np.ndarray) -> np.ndarray:
-    """Give d(pixel)/d(camera-frame point) of points in front, shape (N, 2, 3)."""
-    x, y, z = points_cam[:, 0], points_cam[:, 1], points_cam[:, 2]
-    xy = np.stack([x / z, y / z], axis=1)
-    # d(x/z, y/z)/d(X, Y, Z), then the lens (Camera's own derivative of its distortion).
-    d_norm = np.zeros((len(z), 2, 3))
-    d_norm[:, 0, 0] = d_norm[:, 1, 1] = 1.0 / z
-    d_norm[:, :, 2] = -xy / z[:, None]
-    d_dist = camera._distort_jacobian(xy) * np.array([camera.fx, camera.fy])[None, :, None]
-    return d_dist @ d_norm
-
-
 def _left_jacobian(rotvec: np.ndarray) -> np.ndarray:
     """Give SO(3)'s left Jacobian (3, 3): exp(w + d) = exp(J d) exp(w) to first order."""
     theta = float(np.linalg.norm(rotvec))
@@ -200,19 +186,44 @@ def _residual_jacobian(
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Give the capped distances (N,) of camera-frame model points (N, 3) moved by the
     update ``x`` (rotation vector, rad; translation, m; applied in the camera frame), and
-    their derivatives with respect to ``x``, shape (N, 6); ``along`` (N,) as _Model's."""
+    their derivatives with respect to ``x``, shape (N, 6); ``along`` (N,) as _Model's.
+
+    Written out rather than through Camera.project: it runs a few hundred times per
+    image on a few hundred points, where numpy's per-call overhead is most of the cost.
+    """
     turned = points_cam @ Rigid3.from_rotvec(x[:3], np.zeros(3)).rotation.T
     moved = turned + x[3:]
-    uv = _project_cam(camera, moved)
+    z = moved[:, 2]
+    front = z > 1e-9
+    z = np.where(front, z, 1.0)
+    xy = moved[:, :2] / z[:, None]
+    # Points out of the lens model's reach are out of the picture (see _project).
+    seen = front & (np.hypot(xy[:, 0], xy[:, 1]) <= _radius_limit(camera, 1.0))
+    focal = np.array([camera.fx, camera.fy])
+    uv = camera.distort(xy) * focal + np.array([camera.cx, camera.cy])
+    uv[~seen] = -1e6
     sampled = dmap.sample(uv, along, cap_px)
-    jac = np.zeros((len(moved), 6))
-    seen = uv[:, 0] > -1e5
-    if seen.any():
-        # Chain rule: map slope (px/px) . pixel Jacobian (px/m) . point Jacobian (m/update);
-        # a rotation d moves a point p by -[p]x J d, so its row is (p x g) J.
-        grad_cam = np.einsum("ni,nij->nj", sampled[seen, 1:], _pixel_jacobian(camera, moved[seen]))
-        jac[seen, :3] = np.cross(turned[seen], grad_cam) @ _left_jacobian(x[:3])
-        jac[seen, 3:] = grad_cam
+    # Chain rule: map slope (px/px) . lens (px per normalised unit) . perspective division
+    # (per m) gives the slope against the point; a rotation d moves a point p by
+    # -[p]x J d, so its row is (p x g) J.
+    g = sampled[:, 1:] * focal
+    lens = camera._distort_jacobian(xy)
+    gx = g[:, 0] * lens[:, 0, 0] + g[:, 1] * lens[:, 1, 0]
+    gy = g[:, 0] * lens[:, 0, 1] + g[:, 1] * lens[:, 1, 1]
+    grad = np.stack([gx / z, gy / z, -(gx * xy[:, 0] + gy * xy[:, 1]) / z], axis=1)
+    grad[~seen] = 0.0
+    jac = np.empty((len(moved), 6))
+    p = turned
+    cross = np.stack(
+        [
+            p[:, 1] * grad[:, 2] - p[:, 2] * grad[:, 1],
+            p[:, 2] * grad[:, 0] - p[:, 0] * grad[:, 2],
+            p[:, 0] * grad[:, 1] - p[:, 1] * grad[:, 0],
+        ],
+        axis=1,
+    )
+    jac[:, :3] = cross @ _left_jacobian(x[:3])
+    jac[:, 3:] = grad
     return sampled[:, 0], jac
 
 
@@ -431,14 +442,14 @@ def coarse_pose(
     dist = edge_distance_map(reduced, config.wide_cap_px, vanishing, config.along_tol_deg)
     model = _Model.of(design, config.points_per_edge)
     # The translation search, and a quick refinement of each of its readings, run on a
-    # picture about 500 px long (at most half the reduced one): several times cheaper, and
+    # picture about 350 px long (at most half the reduced one): several times cheaper, and
     # the wide cap gives it a basin a rotated or rescaled model still falls into.
     sf = min(0.5, config.search_px / max(reduced.shape))
     half = np.stack([cv2.resize(d, None, fx=sf, fy=sf, interpolation=cv2.INTER_AREA) for d in dist])
     half *= sf
     cam_h = camera.scaled(factor * sf)
     cap_h = config.wide_cap_px * sf
-    half_map = _DistanceMap.of(half)
+    half_map = _DistanceMap(half)
     quick_model = _Model.of(design, config.quick_points_per_edge)
     quick = []
     for start in _starts(prior, model, config):
@@ -447,11 +458,10 @@ def coarse_pose(
             pose, cost = _refine(cam_h, reading, quick_model, half_map, cap_h, config.quick_steps)
             quick.append((cost / sf + _prior_cost(pose, prior, config), pose))
     quick.sort(key=lambda r: r[0])
-    dmap = _DistanceMap.of(dist)
+    dmap = _DistanceMap(dist)
     best: tuple[float, Rigid3, float] | None = None
     for _, start in quick[: config.refine_best]:
-        pose, _ = _refine(cam_r, start, model, dmap, config.wide_cap_px)
-        pose, cost = _refine(cam_r, pose, model, dmap, config.cap_px)
+        pose, cost = _refine(cam_r, start, model, dmap, config.cap_px)
         total = cost + _prior_cost(pose, prior, config)
         if np.isfinite(cost) and (best is None or total < best[0]):
             best = (total, pose, cost)

@@ -62,8 +62,10 @@ def corner_error_px(
     return best
 
 
-def bench_preset(name: str, coarse: CoarseConfig = CoarseConfig()) -> list[dict]:
-    """Give one row per bench view of preset ``name``: error (px), column shift, time (s)."""
+def bench_preset(name: str, coarse: CoarseConfig | None = None) -> list[dict]:
+    """Give one row per bench view of preset ``name``: error (px), column shift, time (s),
+    with the coarse search's default settings unless ``coarse`` is given."""
+    coarse = coarse or CoarseConfig()
     config, folder = load_scene(name)
     scene = build_scene(config, folder)
     corners = scene.design.corners_m().reshape(-1, 3)

@@ -1,0 +1,132 @@
+"""The coarse pose search against rendered truth, and its parts against exact answers."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from detect.preprocess import edge_distance_map, grey_from_bytes
+from recon.camera import Camera
+from recon.coarse_pose import _DistanceMap, _Model, _refine, _residual_jacobian, coarse_pose
+from recon.column_check import column_pitch_m, shifted
+from recon.transforms import Rigid3
+from scenes.config import scene_from_dict
+from scenes.scene import build_scene, render_image
+
+SCENE = {
+    "name": "coarse-test",
+    "design": "small",
+    "seed": 3,
+    "errors": {"canting_sigma_mrad": [1.0, 1.0, 0.3], "offset_sigma_mm": [0.5, 0.5, 0.5]},
+    "flight": {
+        "pattern": "orbit", "views": 2, "altitude_m": [2.6, 2.8], "radius_m": 0.6,
+        "look_jitter_m": 0.05, "prior_position_sigma_m": 0.1, "prior_angle_sigma_deg": 0.5,
+    },
+    "camera": {"width": 1200, "height": 900, "fx": 940.0, "fy": 940.0, "k1": -0.04, "k2": 0.01},
+    "conditions": {
+        "shading": "flat", "receiver": False, "supports": False, "noise": 0.01,
+        "shot_noise": 0.01, "vignetting": 0.0, "jpeg_quality": 0, "supersample": 2,
+    },
+}  # fmt: skip
+
+
+@functools.lru_cache(maxsize=1)
+def _scene():
+    return build_scene(scene_from_dict(SCENE))
+
+
+@functools.lru_cache(maxsize=2)
+def _grey(index: int):
+    return grey_from_bytes(render_image(_scene(), index), f"view {index}")
+
+
+def _corner_error_px(camera: Camera, design, pose: Rigid3, truth: Rigid3) -> float:
+    """Median full-resolution distance (px) of the corners, after the best column shift."""
+    corners = design.corners_m().reshape(-1, 3)
+    uv_true = camera.project_world(corners, truth)
+    pitch = column_pitch_m(design)
+    return min(
+        float(np.median(np.linalg.norm(camera.project_world(corners, shifted(pose, k, pitch))
+                                       - uv_true, axis=1)))
+        for k in (-1, 0, 1)
+    )  # fmt: skip
+
+
+def _perturbed(truth: Rigid3, shift_m: np.ndarray, turn_deg: np.ndarray) -> Rigid3:
+    """The true pose with the camera moved ``shift_m`` (world) and turned ``turn_deg``."""
+    centre = truth.centre() + shift_m
+    rotation = Rigid3.from_rotvec(np.radians(turn_deg), np.zeros(3)).rotation @ truth.rotation
+    return Rigid3(rotation, -rotation @ centre)
+
+
+@pytest.mark.parametrize(
+    ("shift_m", "turn_deg"),
+    [((0.15, -0.1, 0.2), (1.5, -1.0, 0.5)), ((-0.2, 0.15, -0.25), (-1.0, 2.0, -1.5))],
+)
+def test_perturbed_prior_is_brought_to_the_true_pose(shift_m, turn_deg):
+    scene, grey = _scene(), _grey(0)
+    truth = scene.cam_from_world[0]
+    prior = _perturbed(truth, np.array(shift_m), np.array(turn_deg))
+    result = coarse_pose(grey.reduced, grey.factor, scene.camera, scene.design, prior)
+    assert result.pose is not None, result.message
+    # Two-sided: the prior is far outside the first measuring pass's 30 px window, the
+    # coarse pose well inside it.
+    assert _corner_error_px(scene.camera, scene.design, prior, truth) > 30.0
+    assert _corner_error_px(scene.camera, scene.design, result.pose, truth) < 2.0
+
+
+def test_refinement_keeps_the_true_pose_and_recovers_a_small_offset():
+    scene, grey = _scene(), _grey(1)
+    truth = scene.cam_from_world[1]
+    camera = scene.camera.scaled(grey.factor)
+    vanishing = camera.matrix() @ truth.rotation[:, 1]
+    dmap = _DistanceMap(edge_distance_map(grey.reduced, 30.0, vanishing))
+    model = _Model.of(scene.design, 8)
+    start = _perturbed(truth, np.array([0.03, -0.02, 0.04]), np.array([0.3, -0.2, 0.2]))
+    refined, cost_px = _refine(camera, start, model, dmap, 12.0)
+    at_truth, truth_cost_px = _refine(camera, truth, model, dmap, 12.0)
+    assert _corner_error_px(scene.camera, scene.design, start, truth) > 8.0
+    assert _corner_error_px(scene.camera, scene.design, refined, truth) < 1.0
+    assert _corner_error_px(scene.camera, scene.design, at_truth, truth) < 1.0
+    # The rendered edges lie within a reduced pixel or so of the model's.
+    assert 0.05 < cost_px < 1.5
+    assert truth_cost_px < 1.5
+
+
+def test_analytic_jacobian_matches_finite_differences():
+    camera = Camera(640, 480, 520.0, 515.0, 321.0, 238.0, k1=-0.05, k2=0.02, p1=1e-3, p2=-5e-4)
+    rng = np.random.default_rng(7)
+    points_cam = np.column_stack(
+        [rng.uniform(-1.5, 1.5, 200), rng.uniform(-1.0, 1.0, 200), rng.uniform(3.0, 5.0, 200)]
+    )
+    along = rng.random(200) < 0.5
+    # Smooth maps, well below the cap, so central differences of the bilinear samples
+    # follow the function's own slope.
+    v, u = np.mgrid[0:480, 0:640].astype(np.float32)
+    maps = np.stack([10 + 4 * np.sin(u / 37) * np.cos(v / 29), 12 + 3 * np.cos(u / 41 + v / 53)])
+    dmap = _DistanceMap(maps.astype(np.float32))
+    x = np.array([0.01, -0.015, 0.02, 0.05, -0.04, 0.1])
+    _, jac = _residual_jacobian(camera, points_cam, along, dmap, 30.0, x)
+    numeric = np.empty_like(jac)
+    for k in range(6):
+        step = np.zeros(6)
+        step[k] = 1e-4 if k < 3 else 1e-3
+        plus = _residual_jacobian(camera, points_cam, along, dmap, 30.0, x + step)[0]
+        minus = _residual_jacobian(camera, points_cam, along, dmap, 30.0, x - step)[0]
+        numeric[:, k] = (plus - minus) / (2 * step[k])
+    scale = np.abs(numeric).max(axis=0)
+    assert np.all(scale > 1.0)  # every parameter moves the residuals
+    assert np.all(np.abs(jac - numeric).max(axis=0) < 0.03 * scale)
+
+
+def test_features_are_split_by_their_direction_against_the_axis():
+    image = np.full((200, 300), 160, np.uint8)
+    image[99:101, 20:280] = 60  # a gap along the axis (x here)
+    image[20:180, 149:151] = 60  # and one across it
+    # The axis's vanishing point at infinity along x.
+    along_px, across_px = edge_distance_map(image, 20.0, np.array([1.0, 0.0, 0.0]))
+    assert along_px[100, 60] == 0.0 and along_px[40, 150] >= 15.0
+    assert across_px[40, 150] == 0.0 and across_px[100, 60] >= 15.0
+    assert along_px.max() <= 20.0
