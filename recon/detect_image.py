@@ -5,7 +5,7 @@ Pipeline (reference study, with the prediction method as the main path):
 1. coarse pose from the prior by chamfer matching on a reduced image (recon.coarse_pose);
 2. predict every corner with lens distortion, measure each from its facet's two edges at
    full resolution, refit the pose (robust PnP from the current one), in windows of
-   30, 10, 4 and 2.5 px; only the last pass fits edge models (detect.edge_fit);
+   30, 6 and 2.5 px; only the last pass fits edge models (detect.edge_fit);
 3. the column offset: the grid relabelled by whole columns, each labelling scored by the
    corners it explains (recon.column_check); ambiguous images are dropped;
 4. acceptance (enough corners agree with the pose, RMS bounded) and a calibrated
@@ -47,7 +47,7 @@ class DetectConfig:
     coarse: CoarseConfig = field(default_factory=CoarseConfig)
     corners: CornerConfig = field(default_factory=CornerConfig)
     confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
-    search_px: tuple[float, ...] = (30.0, 10.0, 4.0, 2.5)  # window of each measuring pass
+    search_px: tuple[float, ...] = (30.0, 6.0, 2.5)  # window of each measuring pass
     huber_px: float = 0.7  # PnP residuals beyond weigh less (shadowed, misread corners)
     max_pnp_rms_px: float = 1.2  # a worse fit means the grid ids are not trusted
     min_found_share: float = 0.3  # of predicted corners (many may be hidden by the receiver)
