@@ -20,15 +20,15 @@ about 220 on the same views, and by 45 on et150-orbit.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from detect.corners import CornerConfig, refine_corners
+from detect.corners import CornerConfig
 from recon.camera import Camera
 from recon.design import TroughDesign
-from recon.predict import PredictConfig, predict
-from recon.robust_pnp import robust_pnp
+from recon.measure_pass import measure_pass
+from recon.predict import PredictConfig
 from recon.transforms import Rigid3
 
 
@@ -105,23 +105,22 @@ def _count(
     The pose is refitted to the labelling first: a pose fitted to a grid labelled a column
     off has extrapolated the column it could not see, and would undercount the right one.
     """
-    none = _Support(0, 0, 0.0, 0)
+    result = None
     for search in config.search_px:
-        pred = predict(camera, design, pose, predict_config)
-        if len(pred) < 6:
-            return replace(none, predicted=len(pred), edges=2 * len(pred))
-        meas = refine_corners(image, pred.query, search, noise, corner_config)
-        found = np.flatnonzero(meas.found)
-        if len(found) < 6:
-            return replace(none, predicted=len(pred), edges=2 * len(pred))
-        pose, residual = robust_pnp(
-            camera, pred.points_world[found], meas.uv_px[found], pose, config.huber_px
-        )
-        if pose is None:
-            return replace(none, predicted=len(pred), edges=2 * len(pred))
+        result = measure_pass(
+            image, camera, design, pose, search, noise, corner_config, predict_config,
+            config.huber_px,
+        )  # fmt: skip
+        if result.pose is None:
+            n = len(result.pred)
+            return _Support(0, n, 0.0, 2 * n)
+        pose = result.pose
+    if result is None:
+        return _Support(0, 0, 0.0, 0)
+    n = len(result.pred)
     return _Support(
-        int((residual <= config.agree_px).sum()), len(pred), float(meas.edge_support.sum()),
-        2 * len(pred),
+        int((result.residual_px <= config.agree_px).sum()), n,
+        float(result.meas.edge_support.sum()), 2 * n,
     )  # fmt: skip
 
 

@@ -32,8 +32,8 @@ from recon.clicks import CLICK_METHOD, pose_from_clicks
 from recon.coarse_pose import CoarseConfig, coarse_pose
 from recon.column_check import ColumnConfig, column_pitch_m, column_verdict, shifted
 from recon.design import TroughDesign
+from recon.measure_pass import measure_pass, quick
 from recon.predict import PredictConfig, Prediction, predict
-from recon.robust_pnp import robust_pnp
 from recon.transforms import Rigid3
 
 log = logging.getLogger(__name__)
@@ -106,55 +106,26 @@ class ImageDetection:
     pnp_rms_px: float = float("nan")
 
 
-def _measure(
-    grey: GreyImage, camera: Camera, design: TroughDesign, pose: Rigid3, search: float,
-    noise: float, corners: CornerConfig, config: DetectConfig,
-) -> tuple[Prediction, CornerMeasurements]:  # fmt: skip
-    pred = predict(camera, design, pose, config.predict)
-    return pred, refine_corners(grey.full, pred.query, search, noise, corners)
-
-
-def quick(corners: CornerConfig) -> CornerConfig:
-    """Give ``corners`` without the edge-model fit and with single profiles: centroids are
-    enough to fix a pose, and cost a fifth."""
-    return replace(
-        corners,
-        edge_fit=replace(corners.edge_fit, enabled=False),
-        profile=replace(corners.profile, strip_px=0.0),
-    )
-
-
-def _pnp(
-    camera: Camera, pred: Prediction, meas: CornerMeasurements, initial: Rigid3,
-    huber_px: float,
-) -> Rigid3 | None:  # fmt: skip
-    found = np.flatnonzero(meas.found)
-    if len(found) < 6:
-        return None
-    pose, _ = robust_pnp(
-        camera, pred.points_world[found], meas.uv_px[found], initial, huber_px=huber_px
-    )
-    return pose
-
-
 def _fine(
     grey: GreyImage, camera: Camera, design: TroughDesign, pose: Rigid3, noise: float,
     config: DetectConfig,
 ) -> tuple[Rigid3, Prediction, CornerMeasurements] | str:  # fmt: skip
     """Give the pose and corners after the measuring passes, or why there are none."""
-    pred = meas = None
+    result = None
     for i, search in enumerate(config.search_px):
         # Only the last pass, whose corners are reported, fits edge models (costly).
         last = i == len(config.search_px) - 1
         corners = config.corners if last else quick(config.corners)
-        pred, meas = _measure(grey, camera, design, pose, search, noise, corners, config)
-        new_pose = _pnp(camera, pred, meas, pose, config.huber_px)
-        if new_pose is None:
+        result = measure_pass(
+            grey.full, camera, design, pose, search, noise, corners, config.predict,
+            config.huber_px,
+        )  # fmt: skip
+        if result.pose is None:
             return "no trough found: too few corners for a pose"
-        pose = new_pose
-    if pred is None or meas is None:
+        pose = result.pose
+    if result is None:
         return "no measuring pass configured"
-    return pose, pred, meas
+    return pose, result.pred, result.meas
 
 
 def _put(
