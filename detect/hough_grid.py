@@ -503,11 +503,10 @@ def _distort(
 
 
 def _grid_of(
-    mask: np.ndarray, thin: np.ndarray, valid: np.ndarray, config: HoughGridConfig
+    edges: np.ndarray, valid: np.ndarray, config: HoughGridConfig
 ) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray] | str:
-    """Give the line families of one reading of the mirrors and their crossings
-    (undistorted px, (M, 2), and lattice ids, (M, 2)), or why there are none."""
-    edges = _centre_lines(mask, thin, valid, config)
+    """Give the line families of one lines picture and their crossings (undistorted px,
+    (M, 2), and lattice ids, (M, 2)), or why there are none."""
     normal_rad = _orientation(edges)
     raw_lines = _hough(edges, config)
     families = _families(raw_lines, config)
@@ -528,13 +527,14 @@ def _grid_of(
     return lines, uv_und, ij
 
 
-def find_grid(
+def find_grids(
     reduced: np.ndarray,
     camera_matrix: np.ndarray,
     dist_coeffs: np.ndarray,
     config: HoughGridConfig = HoughGridConfig(),
-) -> HoughGrid:
-    """Give the facet-gap lattice of a picture: its two line families and their crossings.
+) -> list[HoughGrid]:
+    """Give the facet-gap lattices of a picture, one per reading of it: two line families
+    and their crossings each.
 
     Parameters
     ----------
@@ -548,8 +548,8 @@ def find_grid(
 
     Returns
     -------
-    HoughGrid
-        With a message saying why, and nothing in it, when no grid is found.
+    list of HoughGrid
+        A grid with a message saying why, and nothing in it, where a reading has none.
     """
     reduced = np.asarray(reduced)
     if reduced.ndim != 2 or reduced.dtype != np.uint8:
@@ -559,14 +559,32 @@ def find_grid(
     undistorted, valid = _undistort(reduced, camera_matrix, dist_coeffs)
     masks = facet_masks(undistorted, config)
     if masks is None:
-        return _no_grid("no facet grid: no contrast between mirrors and ground")
-    # Each reading of the mirrors (brighter or darker than the ground) is tried; the one
-    # whose lines cross more often is the grid.
-    found = [_grid_of(mask, masks[2], valid, config) for mask in masks[:2]]
-    found = [g for g in found if not isinstance(g, str)] or found
-    if all(isinstance(g, str) for g in found):
-        return _no_grid(f"no facet grid: {found[0]}")
-    lines, uv_und, ij = max(found, key=lambda g: len(g[2]))
-    log.debug("hough grid: %d x %d lines, %d crossings", len(lines[0]), len(lines[1]), len(ij))
-    uv = _distort(uv_und, camera_matrix, dist_coeffs)
-    return HoughGrid(lines, uv, uv_und, ij)
+        return [_no_grid("no facet grid: no contrast between mirrors and ground")]
+    # Three readings: the mirrors brighter than the ground, darker, and the thin gaps
+    # alone (no outline: where shadows and the ground's edges clutter it, the gaps
+    # inside the collector are the grid).
+    readings = [_centre_lines(mask, masks[2], valid, config) for mask in masks[:2]]
+    readings.append(np.where(valid, cv2.ximgproc.thinning(masks[2]), 0).astype(np.uint8))
+    out = []
+    for lines_px in readings:
+        found = _grid_of(lines_px, valid, config)
+        if isinstance(found, str):
+            out.append(_no_grid(f"no facet grid: {found}"))
+            continue
+        lines, uv_und, ij = found
+        log.debug("hough grid: %d x %d lines, %d crossings", *map(len, lines), len(ij))
+        out.append(HoughGrid(lines, _distort(uv_und, camera_matrix, dist_coeffs), uv_und, ij))
+    return out
+
+
+def find_grid(
+    reduced: np.ndarray,
+    camera_matrix: np.ndarray,
+    dist_coeffs: np.ndarray,
+    config: HoughGridConfig = HoughGridConfig(),
+) -> HoughGrid:
+    """Give the facet-gap lattice of a picture: of :func:`find_grids`, the reading whose
+    lines cross most often (the first one's message when none has a grid)."""
+    grids = find_grids(reduced, camera_matrix, dist_coeffs, config)
+    found = [g for g in grids if g.found]
+    return max(found, key=len) if found else grids[0]

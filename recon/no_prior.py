@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, fields
 import cv2
 import numpy as np
 
-from detect.hough_grid import HoughGrid, HoughGridConfig, find_grid
+from detect.hough_grid import HoughGrid, HoughGridConfig, find_grids
 from detect.preprocess import GreyImage
 from recon.camera import Camera
 from recon.design import TroughDesign
@@ -50,11 +50,13 @@ class NoPriorConfig:
     match_px: float = 3.0  # a crossing this near a design crossing's reprojection is it
     missing_weight: float = 0.5  # score lost per predicted crossing not found
     border_px: float = 8.0  # predicted crossings nearer the picture's border are not missed
-    min_points: int = 6  # labelled crossings for a pose
-    max_rms_px: float = 1.5  # worse fits are not trusted
+    min_points: int = 8  # labelled crossings for a pose (6 fit a wrong labelling as well)
+    max_rms_px: float = 0.7  # worse fits are not trusted (wrong labellings: 0.8-1.4)
     min_facing_share: float = 0.8  # of the crossings seen from the mirror side
     tie_margin: float = 1.0  # labellings scoring within this of the best are as good
     refits: int = 3  # reassociate-and-refit rounds per labelling
+    max_dropped: int = 1  # image lines per family a labelling may leave out (beyond surplus)
+    refine_best: int = 60  # labellings, best fitting their own crossings, scored in full
 
     @classmethod
     def from_dict(cls, data: dict) -> NoPriorConfig:
@@ -170,17 +172,31 @@ class _Fit:
     design_ij: np.ndarray  # (N, 2) their design line indices
 
 
-def _labels(n_lines: int, n_design: int, offset: int, reverse: bool) -> np.ndarray:
-    """Give the design line of every image line (n_lines,), -1 outside the design."""
-    order = np.arange(n_lines)[::-1] if reverse else np.arange(n_lines)
-    index = offset + order
-    return np.where((index >= 0) & (index < n_design), index, -1)
+def _family_labels(
+    n_lines: int, n_design: int, crossings: np.ndarray, max_dropped: int
+) -> list[np.ndarray]:
+    """Give the labellings of one family's image lines by design lines, each (n_lines,)
+    with -1 for a line left unlabelled (a shadow edge, the receiver).
 
-
-def _offsets(n_lines: int, n_design: int) -> range:
-    """Give the offsets that label all the image lines but one, or all the design's."""
-    need = max(2, min(n_lines, n_design) - 1)
-    return range(need - n_lines, n_design - need + 1)
+    The lines keep their order (either way round) and may skip lines of the design only
+    at the ends (a partial view); image lines may be dropped, those with the fewest
+    crossings first, up to ``max_dropped`` (more when there are more lines than the design
+    has). ``crossings`` (n_lines,) counts each line's crossings.
+    """
+    out = []
+    weakest = np.argsort(crossings, kind="stable")
+    for dropped in range(max(0, n_lines - n_design), max_dropped + max(0, n_lines - n_design) + 1):
+        for drop in itertools.combinations(weakest[: dropped + 2], dropped):
+            kept = np.setdiff1d(np.arange(n_lines), drop)
+            if len(kept) < 2:
+                continue
+            for offset in range(n_design - len(kept) + 1):
+                for reverse in (False, True):
+                    index = np.arange(len(kept))[::-1] if reverse else np.arange(len(kept))
+                    labels = np.full(n_lines, -1)
+                    labels[kept] = offset + index
+                    out.append(labels)
+    return out
 
 
 def _solve(points_world: np.ndarray, xy_norm: np.ndarray, start: Rigid3 | None) -> Rigid3 | None:
@@ -277,36 +293,57 @@ class _Scorer:
         return facing.mean() >= self.config.min_facing_share
 
 
-def _hypotheses(grid: HoughGrid, lattice: DesignLattice) -> list[tuple[np.ndarray, np.ndarray]]:
+def _hypotheses(
+    grid: HoughGrid, lattice: DesignLattice, max_dropped: int
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """Give every labelling of the image crossings the design allows: per labelling the
     image crossings labelled (N,) and their design line indices (N, 2)."""
-    n = (len(grid.lines[0]), len(grid.lines[1]))
     n_design = (len(lattice.x_m), len(lattice.y_m))
+    labels = {}
+    for family, k in itertools.product((0, 1), (0, 1)):
+        crossings = np.bincount(grid.lattice_ij[:, family], minlength=len(grid.lines[family]))
+        labels[family, k] = _family_labels(
+            len(grid.lines[family]), n_design[k], crossings, max_dropped
+        )
     out = []
     for along in (0, 1):  # the image family of the lines along the trough (constant x)
-        fam = (along, 1 - along)
-        for rev in itertools.product((False, True), repeat=2):
-            for off in itertools.product(*(_offsets(n[f], n_design[k]) for k, f in enumerate(fam))):
-                labels = [_labels(n[f], n_design[k], off[k], rev[k]) for k, f in enumerate(fam)]
-                ix = labels[0][grid.lattice_ij[:, fam[0]]]
-                iy = labels[1][grid.lattice_ij[:, fam[1]]]
-                keep = np.flatnonzero((ix >= 0) & (iy >= 0))
-                out.append((keep, np.stack([ix[keep], iy[keep]], axis=1)))
+        across = 1 - along
+        for lx, ly in itertools.product(labels[along, 0], labels[across, 1]):
+            ix = lx[grid.lattice_ij[:, along]]
+            iy = ly[grid.lattice_ij[:, across]]
+            keep = np.flatnonzero((ix >= 0) & (iy >= 0))
+            out.append((keep, np.stack([ix[keep], iy[keep]], axis=1)))
     return out
+
+
+def _rough_rms(points_world: np.ndarray, xy_norm: np.ndarray, pose: Rigid3) -> float:
+    """Give the RMS (normalised units) of points (N, 3) against their image points (N, 2)."""
+    cam = pose.apply(points_world)
+    if np.any(cam[:, 2] <= 1e-6):
+        return float("inf")
+    return float(np.sqrt(np.mean(np.sum((cam[:, :2] / cam[:, 2:] - xy_norm) ** 2, axis=1))))
 
 
 def _candidates(
     grid: HoughGrid, scorer: _Scorer, lattice: DesignLattice, config: NoPriorConfig
 ) -> list[_Fit]:
-    """Give the fit of every labelling with enough crossings, best first, one per pose."""
+    """Give the fit of every labelling with enough crossings, best first, one per pose.
+
+    Every labelling gets a pose from its own crossings; only the ones that fit those
+    best (``refine_best``, by reprojection RMS) are scored against every crossing.
+    """
     xy = scorer.normalised(grid.uv_undistorted_px)
-    fits: dict[tuple, _Fit] = {}
-    for obs, ij in _hypotheses(grid, lattice):
+    rough = []
+    for obs, ij in _hypotheses(grid, lattice, config.max_dropped):
         if len(obs) < config.min_points:
             continue
-        pose = _solve(lattice.points(ij[:, 0], ij[:, 1]), xy[obs], None)
-        if pose is None:
-            continue
+        points = lattice.points(ij[:, 0], ij[:, 1])
+        pose = _solve(points, xy[obs], None)
+        if pose is not None:
+            rough.append((_rough_rms(points, xy[obs], pose) / np.sqrt(len(obs)), pose))
+    rough.sort(key=lambda r: r[0])
+    fits: dict[tuple, _Fit] = {}
+    for _, pose in rough[: config.refine_best]:
         fit = scorer.fit(pose)
         if fit is None or fit.rms_px > config.max_rms_px:
             continue
@@ -314,6 +351,12 @@ def _candidates(
         if key not in fits or fit.rms_px < fits[key].rms_px:
             fits[key] = fit
     return sorted(fits.values(), key=lambda f: (-f.score, f.rms_px))
+
+
+def _best_first(labelled: tuple[HoughGrid, list[_Fit]]) -> tuple[float, float]:
+    """Give the sort key of a reading by its best labelling (none: last)."""
+    fits = labelled[1]
+    return (-fits[0].score, fits[0].rms_px) if fits else (np.inf, np.inf)
 
 
 def _convention(fit: _Fit) -> tuple[bool, int]:
@@ -359,13 +402,17 @@ def pose_without_prior(
         ``pose`` None, with the reason in ``message``, when no grid or no labelling fits.
     """
     camera_r = camera.scaled(grey.factor)
-    grid = find_grid(grey.reduced, camera_r.matrix(), camera_r.dist_coeffs(), config.grid)
-    if not grid.found:
-        return NoPriorPose(None, grid.message, grid=grid)
+    grids = find_grids(grey.reduced, camera_r.matrix(), camera_r.dist_coeffs(), config.grid)
+    if not any(g.found for g in grids):
+        return NoPriorPose(None, grids[0].message, grid=grids[0])
     lattice = design_lattice(design, config.merge_gap_m)
-    scorer = _Scorer(grid, camera_r, design, lattice, config)
-    fits = _candidates(grid, scorer, lattice, config)
+    # Each reading of the picture is labelled; the one whose best labelling explains the
+    # most is kept.
+    labelled = [(g, _candidates(g, _Scorer(g, camera_r, design, lattice, config), lattice,
+                                config)) for g in grids if g.found]  # fmt: skip
+    grid, fits = min(labelled, key=_best_first)
     if not fits:
+        grid = max((g for g, _ in labelled), key=len)
         return NoPriorPose(
             None,
             f"no labelling of the {len(grid)} gap crossings fits the design "

@@ -164,6 +164,37 @@ def test_pose_without_prior_half_turn_convention():
     assert result.pose.centre()[0] > 0
 
 
+LONG_DESIGN = """
+name = "long test trough: 7 columns, more than a view shows"
+focal_length = 0.6
+[facets]
+x_edges = [[-0.8, -0.02], [0.02, 0.8]]
+y_edges = [[0.0, 0.6], [0.62, 1.22], [1.24, 1.84], [1.86, 2.46], [2.48, 3.08], [3.1, 3.7],
+           [3.72, 4.32]]
+"""
+
+
+def test_pose_without_prior_partial_view_labels_within_image(tmp_path):
+    path = tmp_path / "long.toml"
+    path.write_text(LONG_DESIGN)
+    scene = _scene(design=str(path))
+    assert scene.cam_from_world[0].centre()[0] > 0.3  # the half-turn convention's side
+    result = pose_without_prior(grey_from_bytes(render_image(scene, 0), "v0"), scene.camera,
+                                scene.design)  # fmt: skip
+    assert result.pose is not None, result.message
+    assert result.labelled_within_image and "within the image" in result.message
+    # Right up to whole columns (the picture shows neither end): one shift fits.
+    pitch = scene.design.y_edges_m[1, 0] - scene.design.y_edges_m[0, 0]
+    errors = [
+        np.median(_corner_errors(scene, 0, result.pose, Rigid3(np.eye(3), [0.0, k * pitch, 0.0])))
+        for k in range(-3, 4)
+    ]
+    assert min(errors) < 1.0  # measured 0.4 px
+    assert sorted(errors)[1] > 100.0
+    # The convention: the lowest gap line in view is the design's first gap (boundary 1).
+    assert result.points_world[:, 1].min() == pytest.approx(0.61)
+
+
 def test_configs_reject_unknown_keys():
     assert HoughGridConfig.from_dict({"merge_px": 5.0}).merge_px == 5.0
     with pytest.raises(ValueError, match="merge_pix"):
