@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_detect import SCENE, _linear_config, _scene
+from detect_fixtures import SMALL_SCENE, config_for, small_scene
 
 from detect.observations import Observations, read_observations_csv
 from detect.preprocess import grey_from_bytes
@@ -39,7 +39,7 @@ def _pixel_error(scene, index: int, pose) -> np.ndarray:
 
 def test_four_exact_clicks_give_the_exact_pose():
     # No facet errors: the clicked corners are the design's, and the pose is exact.
-    scene = build_scene(scene_from_dict({**SCENE, "errors": {}}))
+    scene = build_scene(scene_from_dict({**SMALL_SCENE, "errors": {}}))
     seed = pose_from_clicks(scene.camera, scene.design, _outer_clicks(scene, 0, 0.0))
     assert seed.pose is not None, seed.message
     assert np.max(_pixel_error(scene, 0, seed.pose)) < 1e-6
@@ -47,7 +47,7 @@ def test_four_exact_clicks_give_the_exact_pose():
 
 
 def test_four_clicks_on_canted_facets_give_a_close_pose():
-    scene = _scene()
+    scene = small_scene()
     # The true corners are the injected-error facets', not the design's: a few mm off.
     seed = pose_from_clicks(scene.camera, scene.design, _outer_clicks(scene, 0, 0.0))
     assert seed.pose is not None, seed.message
@@ -56,7 +56,7 @@ def test_four_clicks_on_canted_facets_give_a_close_pose():
 
 
 def test_noisy_clicks_give_a_pose_good_enough_to_predict():
-    scene = _scene()
+    scene = small_scene()
     errs = []
     for seed_ in range(5):
         seed = pose_from_clicks(scene.camera, scene.design, _outer_clicks(scene, 0, 2.0, seed_))
@@ -68,11 +68,11 @@ def test_noisy_clicks_give_a_pose_good_enough_to_predict():
 
 
 def test_clicks_alone_seed_detection_with_the_given_ids(tmp_path):
-    scene = _scene(noise=0.01, shot_noise=0.01)
+    scene = small_scene(noise=0.01, shot_noise=0.01)
     grey = grey_from_bytes(render_image(scene, 0), "view 0")
     clicks = _outer_clicks(scene, 0, 1.0)
     result = detect_image(
-        grey, scene.image_names[0], scene.camera, scene.design, None, _linear_config(), clicks
+        grey, scene.image_names[0], scene.camera, scene.design, None, config_for(scene), clicks
     )
     assert not result.skipped, result.skipped
     obs = result.observations
@@ -93,7 +93,7 @@ def test_clicks_alone_seed_detection_with_the_given_ids(tmp_path):
 
 
 def test_clicks_with_a_wrong_id_are_refused():
-    scene = _scene()
+    scene = small_scene()
     clicks = _outer_clicks(scene, 0, 0.0)
     swapped = Observations(
         clicks.image_names, clicks.image_index, clicks.row, clicks.col,
@@ -105,7 +105,7 @@ def test_clicks_with_a_wrong_id_are_refused():
 
 
 def test_clicks_file_naming_a_facet_not_in_the_design(tmp_path):
-    scene = _scene()
+    scene = small_scene()
     path = tmp_path / "clicks.csv"
     path.write_text("image,row,col,corner,u,v\nIMG_0000.png,0,0,0,10,20\nIMG_0000.png,7,0,1,5,5\n")
     with pytest.raises(InputError, match=r"clicks\.csv: line 3: facet \(7, 0\)"):
@@ -116,7 +116,7 @@ def test_clicks_file_naming_a_facet_not_in_the_design(tmp_path):
 
 
 def test_detect_cli_with_clicks_and_no_poses(tmp_path, capsys):
-    data = {**SCENE, "flight": {**SCENE["flight"], "views": 1}}
+    data = {**SMALL_SCENE, "flight": {**SMALL_SCENE["flight"], "views": 1}}
     scene = build_scene(scene_from_dict(data))
     write_scene(scene_from_dict(data), None, tmp_path / "scene")
     root = tmp_path / "scene"

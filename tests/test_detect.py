@@ -6,67 +6,27 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from detect_fixtures import SMALL_SCENE, config_for, score, small_scene
 
 from detect.preprocess import ImageReadError, grey_from_bytes, noise_sigma, read_grey
 from recon.cli import main
 from recon.column_check import column_pitch_m, column_verdict, shifted
-from recon.detect_image import DetectConfig, detect_image
+from recon.detect_image import detect_image
 from scenes.config import scene_from_dict
-from scenes.scene import build_scene, corner_truth, render_image, write_scene
-
-SCENE = {
-    "name": "detect-test",
-    "design": "small",
-    "seed": 5,
-    "errors": {"canting_sigma_mrad": [1.0, 1.0, 0.3], "offset_sigma_mm": [0.5, 0.5, 0.5]},
-    "flight": {
-        "pattern": "orbit", "views": 2, "altitude_m": [2.6, 2.8], "radius_m": 0.6,
-        "look_jitter_m": 0.05, "prior_position_sigma_m": 0.1, "prior_angle_sigma_deg": 0.5,
-    },
-    "camera": {"width": 1600, "height": 1200, "fx": 1250.0, "fy": 1250.0, "k1": -0.04, "k2": 0.01},
-    "conditions": {
-        "shading": "flat", "receiver": False, "supports": False, "noise": 0.0,
-        "shot_noise": 0.0, "vignetting": 0.0, "jpeg_quality": 0, "supersample": 4,
-    },
-}  # fmt: skip
+from scenes.scene import render_image, write_scene
 
 
-def _scene(**conditions: object):
-    data = {**SCENE, "conditions": {**SCENE["conditions"], **conditions}}
-    return build_scene(scene_from_dict(data))
-
-
-def _linear_config() -> DetectConfig:
-    # Flat shading renders with a linear tone curve: nothing to undo.
-    cfg = DetectConfig()
-    fit = replace(cfg.corners.edge_fit, gamma=1.0)
-    return replace(cfg, corners=replace(cfg.corners, edge_fit=fit))
-
-
-def _errors(scene, index: int, tmp_path, prior=None) -> tuple[np.ndarray, int, int, str]:
+def _errors(scene, index: int, tmp_path) -> tuple[np.ndarray, int, int, str]:
     path = tmp_path / scene.image_names[index]
     path.write_bytes(render_image(scene, index))
-    linear = scene.config.conditions.shading == "flat"
-    prior = scene.prior_cam_from_world[index] if prior is None else prior
-    result = detect_image(
-        path, path.name, scene.camera, scene.design, prior,
-        _linear_config() if linear else DetectConfig(),
-    )  # fmt: skip
-    truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, index)}
-    obs = result.observations
-    errs, wrong = [], 0
-    for i in range(len(obs)):
-        d = truth[(obs.row[i], obs.col[i], obs.corner[i])]
-        e = float(np.hypot(obs.uv_px[i, 0] - d["u"], obs.uv_px[i, 1] - d["v"]))
-        wrong += e > 3.0
-        if d["visible"]:
-            errs.append(e)
-    visible = sum(d["visible"] for d in truth.values())
-    return np.array(errs), wrong, visible, result.skipped
+    prior = scene.prior_cam_from_world[index]
+    result = detect_image(path, path.name, scene.camera, scene.design, prior, config_for(scene))
+    found = score(scene, index, result.observations)
+    return found["errs"], found["wrong"], found["visible"], result.skipped
 
 
 def test_flat_scene_ids_exact_and_subpixel(tmp_path):
-    scene = _scene()
+    scene = small_scene()
     errs, wrong, visible, skipped = _errors(scene, 0, tmp_path)
     assert not skipped
     assert wrong == 0
@@ -75,7 +35,7 @@ def test_flat_scene_ids_exact_and_subpixel(tmp_path):
 
 
 def test_noisy_scene_error_has_floor_and_ceiling(tmp_path):
-    scene = _scene(noise=0.03, shot_noise=0.03, blur_px=1.0)
+    scene = small_scene(noise=0.03, shot_noise=0.03, blur_px=1.0)
     errs, wrong, _, skipped = _errors(scene, 1, tmp_path)
     assert not skipped
     assert wrong == 0
@@ -86,13 +46,13 @@ def test_noisy_scene_error_has_floor_and_ceiling(tmp_path):
 def test_column_check_undoes_a_whole_column_shift(tmp_path, columns):
     # The grid repeats along the trough: a pose off by whole column pitches draws the grid
     # on the same image lines, and only the module's ends tell the labellings apart.
-    scene = _scene(noise=0.01, shot_noise=0.01)
+    scene = small_scene(noise=0.01, shot_noise=0.01)
     grey = grey_from_bytes(render_image(scene, 0), "view 0")
     pitch = column_pitch_m(scene.design)
     pose = shifted(scene.cam_from_world[0], columns, pitch)
     verdict = column_verdict(
         grey.full, scene.camera, scene.design, pose, pose, 5.0, noise_sigma(grey.full),
-        corner_config=_linear_config().corners,
+        corner_config=config_for(scene).corners,
     )  # fmt: skip
     assert verdict.shift == -columns, verdict.message
     assert not verdict.ambiguous, verdict.message
@@ -102,12 +62,12 @@ def test_column_check_undoes_a_whole_column_shift(tmp_path, columns):
 
 
 def test_one_confidence_threshold_sets_what_is_reported():
-    scene = _scene(noise=0.1, shot_noise=0.05, blur_px=2.0)
+    scene = small_scene(noise=0.1, shot_noise=0.05, blur_px=2.0)
     grey = grey_from_bytes(render_image(scene, 0), "view 0")
     args = (grey, "view 0", scene.camera, scene.design, scene.prior_cam_from_world[0])
-    every = detect_image(*args, replace(_linear_config(), min_confidence=0.0)).observations
+    every = detect_image(*args, replace(config_for(scene), min_confidence=0.0)).observations
     threshold = float(np.median(every.confidence))
-    sure = detect_image(*args, replace(_linear_config(), min_confidence=threshold)).observations
+    sure = detect_image(*args, replace(config_for(scene), min_confidence=threshold)).observations
     assert np.all(sure.confidence >= threshold)
     assert 0 < len(sure) == (every.confidence >= threshold).sum() < len(every)
     # The same corners at the same pixels: the threshold only filters.
@@ -117,7 +77,7 @@ def test_one_confidence_threshold_sets_what_is_reported():
 
 
 def test_no_trough_gives_no_corners_and_a_reason(tmp_path):
-    scene = _scene()
+    scene = small_scene()
     rng = np.random.default_rng(0)
     image = rng.integers(90, 110, (1200, 1600), dtype=np.uint8)
     result = detect_image(
@@ -135,7 +95,7 @@ def test_corrupt_file_error_names_it(tmp_path):
 
 
 def test_detect_and_validate_cli(tmp_path, capsys):
-    data = {**SCENE, "flight": {**SCENE["flight"], "views": 1}}
+    data = {**SMALL_SCENE, "flight": {**SMALL_SCENE["flight"], "views": 1}}
     write_scene(scene_from_dict(data), None, tmp_path / "scene")
     root = tmp_path / "scene"
     out = tmp_path / "out"

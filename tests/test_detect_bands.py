@@ -8,41 +8,22 @@ values with about a factor of two of room either way.
 from __future__ import annotations
 
 import logging
-from dataclasses import replace
 
 import numpy as np
 import pytest
+from detect_fixtures import config_for, score, small_scene
 
-from recon.detect_image import DetectConfig, detect_image
-from scenes.config import scene_from_dict
-from scenes.scene import build_scene, corner_truth, render_image
+from recon.detect_image import detect_image
+from scenes.scene import render_image
 
-BASE = {
-    "name": "detect-bands",
-    "design": "small",
-    "seed": 11,
-    "errors": {"canting_sigma_mrad": [1.0, 1.0, 0.3], "offset_sigma_mm": [0.5, 0.5, 0.5]},
-    "flight": {
-        "pattern": "orbit", "views": 4, "altitude_m": [2.6, 2.9], "radius_m": 0.7,
-        "look_jitter_m": 0.05, "prior_position_sigma_m": 0.1, "prior_angle_sigma_deg": 0.5,
-    },
-    "camera": {"width": 1600, "height": 1200, "fx": 1250.0, "fy": 1250.0, "k1": -0.04, "k2": 0.01},
-    "conditions": {
-        "shading": "flat", "receiver": False, "supports": False, "noise": 0.0,
-        "shot_noise": 0.0, "vignetting": 0.0, "jpeg_quality": 0, "supersample": 4,
-    },
-}  # fmt: skip
+FLIGHT = {"views": 4, "altitude_m": [2.6, 2.9], "radius_m": 0.7}
+SEED = 11
 
 
 def _run(tmp_path, conditions: dict, views: tuple[int, ...]) -> list[dict]:
     """Give per view: errors of reported visible corners, wrong ids, counts, skip reason."""
-    data = {**BASE, "conditions": {**BASE["conditions"], **conditions}}
-    scene = build_scene(scene_from_dict(data))
-    config = DetectConfig()
-    if scene.config.conditions.shading == "flat":
-        # Flat shading renders with a linear tone curve: nothing to undo.
-        fit = replace(config.corners.edge_fit, gamma=1.0)
-        config = replace(config, corners=replace(config.corners, edge_fit=fit))
+    scene = small_scene(SEED, FLIGHT, **conditions)
+    config = config_for(scene)
     out = []
     for i in views:
         path = tmp_path / scene.image_names[i]
@@ -50,30 +31,7 @@ def _run(tmp_path, conditions: dict, views: tuple[int, ...]) -> list[dict]:
         result = detect_image(
             path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[i], config
         )
-        truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, i)}
-        obs = result.observations
-        errs, hidden_errs, confs, wrong = [], [], [], 0
-        for j in range(len(obs)):
-            d = truth[(int(obs.row[j]), int(obs.col[j]), int(obs.corner[j]))]
-            if d["u"] is None:
-                wrong += 1
-                continue
-            e = float(np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"]))
-            wrong += e > 3.0
-            (errs if d["visible"] else hidden_errs).append(e)
-            if d["visible"]:
-                confs.append(float(obs.confidence[j]))
-        out.append(
-            {
-                "errs": np.array(errs),
-                "confidence": np.array(confs),
-                "hidden_errs": np.array(hidden_errs),
-                "wrong": wrong,
-                "visible": sum(d["visible"] for d in truth.values()),
-                "occluded": sum(d["in_view"] and not d["visible"] for d in truth.values()),
-                "skipped": result.skipped,
-            }
-        )
+        out.append({**score(scene, i, result.observations), "skipped": result.skipped})
     return out
 
 
@@ -145,8 +103,7 @@ def test_no_trough_warns(tmp_path, caplog):
 
     from recon.job import Parallel, detect_flight
 
-    data = {**BASE}
-    scene = build_scene(scene_from_dict(data))
+    scene = small_scene(SEED, FLIGHT)
     image = np.random.default_rng(1).integers(90, 110, (1200, 1600), dtype=np.uint8)
     path = tmp_path / "empty.png"
     cv2.imwrite(str(path), image)
