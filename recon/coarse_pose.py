@@ -47,6 +47,7 @@ class CoarseConfig:
     quick_points_per_edge: int = 4  # model of the quick refinement on that picture
     quick_steps: int = 5  # its iterations
     refine_best: int = 3  # best quick refinements refined in full
+    same_px: float = 2.0  # ... unless their model points lie this close (median) to a better one's
     # A pose this far from the prior (in sigmas, squared) pays this much (px) on its mean
     # distance: a model shrunk into the clutter of clouds reflected in the mirrors fits as
     # well as the true one (et150-hard view 9: 3.8 px, 5.5 sigmas off, the truth 4.1 px).
@@ -410,6 +411,13 @@ def _starts(prior: Rigid3, model: _Model, config: CoarseConfig) -> list[Rigid3]:
     return out
 
 
+def _apart_px(camera: Camera, a: Rigid3, b: Rigid3, model: _Model) -> float:
+    """Give the median distance (px) between the model points drawn from ``a`` and ``b``."""
+    uv_a = _project(camera, a, model.points_m)
+    uv_b = _project(camera, b, model.points_m)
+    return float(np.median(np.linalg.norm(uv_a - uv_b, axis=1)))
+
+
 def _prior_cost(pose: Rigid3, prior: Rigid3, config: CoarseConfig) -> float:
     """Give what ``pose`` pays (px) for its camera centre's distance from the prior's."""
     off = np.linalg.norm(pose.centre() - prior.centre()) / config.prior_sigma_m
@@ -460,7 +468,12 @@ def coarse_pose(
     quick.sort(key=lambda r: r[0])
     dmap = _DistanceMap(dist)
     best: tuple[float, Rigid3, float] | None = None
+    refined: list[Rigid3] = []
     for _, start in quick[: config.refine_best]:
+        # Readings that the quick refinement brought into one basin are refined once.
+        if any(_apart_px(cam_r, start, seen, model) < config.same_px for seen in refined):
+            continue
+        refined.append(start)
         pose, cost = _refine(cam_r, start, model, dmap, config.cap_px)
         total = cost + _prior_cost(pose, prior, config)
         if np.isfinite(cost) and (best is None or total < best[0]):
