@@ -42,7 +42,7 @@ class HoughGridConfig:
     max_family_spread_deg: float = 30.0  # farther from its family's direction: not a grid line
     min_family_angle_deg: float = 30.0  # the two families' directions differ at least this
     merge_px: float = 8.0  # lines closer (gap flanks, Hough duplicates) are one line ...
-    merge_share: float = 0.3  # ... and so are lines closer than this share of the spacing
+    merge_share: float = 0.15  # ... and so are lines closer than this share of the spacing
     band_px: float = 3.0  # edge pixels this near a line are refitted to it
     window_share: float = 0.3  # crossing window radius, share of the local line spacing
     window_max_px: float = 60.0  # ... at most

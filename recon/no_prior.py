@@ -51,6 +51,7 @@ class NoPriorConfig:
     missing_weight: float = 0.5  # score lost per predicted crossing not found
     border_px: float = 8.0  # predicted crossings nearer the picture's border are not missed
     min_points: int = 8  # labelled crossings for a pose (6 fit a wrong labelling as well)
+    min_lines_each: int = 3  # ... on at least this many lines of each family
     max_rms_px: float = 0.7  # worse fits are not trusted (wrong labellings: 0.8-1.4)
     min_facing_share: float = 0.8  # of the crossings seen from the mirror side
     tie_margin: float = 1.0  # labellings scoring within this of the best are as good
@@ -286,7 +287,12 @@ class _Scorer:
         return int(inside.sum())
 
     def _sane(self, pose: Rigid3, des: np.ndarray) -> bool:
-        """Tell whether the camera sees the matched crossings from the mirror side."""
+        """Tell whether the matched crossings lie on enough lines of each family to fix a
+        pose (on two lines, the distance along the view is free), seen from the mirror
+        side."""
+        lines = [len(np.unique(self.design_ij[des, k])) for k in (0, 1)]
+        if min(lines) < self.config.min_lines_each:
+            return False
         pts = self.points_world[des]
         normal = self.design.surface_normal(pts[:, 0])
         facing = np.einsum("ij,ij->i", normal, pose.centre() - pts) > 0
@@ -316,12 +322,34 @@ def _hypotheses(
     return out
 
 
-def _rough_rms(points_world: np.ndarray, xy_norm: np.ndarray, pose: Rigid3) -> float:
-    """Give the RMS (normalised units) of points (N, 3) against their image points (N, 2)."""
+def _residuals(points_world: np.ndarray, xy_norm: np.ndarray, pose: Rigid3) -> np.ndarray:
+    """Give the reprojection distances (N,) (normalised units) of points (N, 3) against
+    their image points (N, 2); inf behind the camera."""
     cam = pose.apply(points_world)
-    if np.any(cam[:, 2] <= 1e-6):
-        return float("inf")
-    return float(np.sqrt(np.mean(np.sum((cam[:, :2] / cam[:, 2:] - xy_norm) ** 2, axis=1))))
+    front = cam[:, 2] > 1e-6
+    xy = cam[:, :2] / np.where(front, cam[:, 2], 1.0)[:, None]
+    return np.where(front, np.linalg.norm(xy - xy_norm, axis=1), np.inf)
+
+
+def _rough(
+    points_world: np.ndarray, xy_norm: np.ndarray, min_points: int
+) -> tuple[float, Rigid3] | None:
+    """Give a labelling's pose from its own crossings (N, 3) and (N, 2), and how well it
+    fits them (median distance, normalised units).
+
+    A labelling that is right about most crossings is often wrong about a few (a line
+    across the trough bends away from its Hough line at the rim): those beyond three
+    times the median are dropped and the pose solved again.
+    """
+    pose = _solve(points_world, xy_norm, None)
+    if pose is None:
+        return None
+    res = _residuals(points_world, xy_norm, pose)
+    keep = res <= 3.0 * np.median(res)
+    if min_points <= keep.sum() < len(res):
+        pose = _solve(points_world[keep], xy_norm[keep], pose) or pose
+        res = _residuals(points_world, xy_norm, pose)
+    return float(np.median(res)), pose
 
 
 def _candidates(
@@ -330,17 +358,15 @@ def _candidates(
     """Give the fit of every labelling with enough crossings, best first, one per pose.
 
     Every labelling gets a pose from its own crossings; only the ones that fit those
-    best (``refine_best``, by reprojection RMS) are scored against every crossing.
+    best (``refine_best``, by median reprojection) are scored against every crossing.
     """
     xy = scorer.normalised(grid.uv_undistorted_px)
     rough = []
     for obs, ij in _hypotheses(grid, lattice, config.max_dropped):
-        if len(obs) < config.min_points:
-            continue
-        points = lattice.points(ij[:, 0], ij[:, 1])
-        pose = _solve(points, xy[obs], None)
-        if pose is not None:
-            rough.append((_rough_rms(points, xy[obs], pose) / np.sqrt(len(obs)), pose))
+        if len(obs) >= config.min_points:
+            found = _rough(lattice.points(ij[:, 0], ij[:, 1]), xy[obs], config.min_points)
+            if found is not None:
+                rough.append(found)
     rough.sort(key=lambda r: r[0])
     fits: dict[tuple, _Fit] = {}
     for _, pose in rough[: config.refine_best]:
