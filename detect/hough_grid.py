@@ -44,6 +44,7 @@ class HoughGridConfig:
     merge_px: float = 8.0  # lines closer (gap flanks, Hough duplicates) are one line ...
     merge_share: float = 0.15  # ... and so are lines closer than this share of the spacing
     band_px: float = 3.0  # edge pixels this near a line are refitted to it
+    bend_rounds: int = 4  # rounds of following an arc from its Hough line
     window_share: float = 0.3  # crossing window radius, share of the local line spacing
     window_max_px: float = 60.0  # ... at most
     normal_tolerance_deg: float = 20.0  # edge pixels turned more from a line are not its
@@ -86,6 +87,10 @@ class HoughGrid:
         Index of each crossing's line in family 0 and in family 1.
     message : str
         Why there is no grid; empty when there is one.
+    bends : tuple of two (n_k, 3) ndarrays
+        Per line, the quadratic (b2, b1, b0) of the curve's offset along the normal from
+        the line, in px, as a function of the distance t (px) along the line from its foot
+        point ``rho (cos theta, sin theta)``: the gaps across the trough are arcs.
     """
 
     lines: tuple[np.ndarray, np.ndarray]
@@ -93,6 +98,7 @@ class HoughGrid:
     uv_undistorted_px: np.ndarray
     lattice_ij: np.ndarray
     message: str = ""
+    bends: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 3)), np.zeros((0, 3)))
 
     @property
     def found(self) -> bool:
@@ -369,11 +375,44 @@ def _refit(
     return np.array([normal @ np.array([u0, v0]), np.arctan2(normal[1], normal[0])])
 
 
+def _frame(line: np.ndarray, uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give points' (N, 2) distance along a line from its foot point, and across it."""
+    n = _normals(line[None])[0]
+    d = np.array([-n[1], n[0]])
+    return (uv_px - line[0] * n) @ d, uv_px @ n - line[0]
+
+
+def _bend(
+    line: np.ndarray, edge_uv_px: np.ndarray, edge_normal_rad: np.ndarray,
+    config: HoughGridConfig,
+) -> np.ndarray:  # fmt: skip
+    """Give the quadratic (b2, b1, b0) of a gap's offset from its straight line along it.
+
+    A gap across the trough follows the parabola and is an arc in any picture; its
+    Hough line is a chord. The arc is followed from the line: the pixels within
+    ``band_px`` of the curve so far, in its direction, fitted again, a few times (a gap
+    along the trough stays straight: its quadratic term comes out near zero).
+    """
+    along, off = _frame(line, edge_uv_px)
+    coef = np.zeros(3)
+    for _ in range(config.bend_rounds):
+        slope = np.polyval(np.polyder(coef), along)
+        turn = np.abs(_wrap_half(edge_normal_rad - (line[1] - np.arctan(slope))))
+        near = (np.abs(off - np.polyval(coef, along)) <= config.band_px) & (
+            turn <= np.deg2rad(config.normal_tolerance_deg)
+        )
+        if near.sum() < 3 * config.min_arm_px:
+            break
+        coef = np.polyfit(along[near], off[near], 2)
+    return coef
+
+
 def _family_lines(
     lines: np.ndarray, edge_uv_px: np.ndarray, edge_normal_rad: np.ndarray,
     config: HoughGridConfig,
-) -> np.ndarray:  # fmt: skip
-    """Give a family's gap centre lines (k, 2), duplicates merged, ordered across it."""
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Give a family's gap centre lines (k, 2) and their bends (k, 3), duplicates merged,
+    ordered across the family."""
     normal = _mean_normal(lines)
     lines = _oriented(lines, normal)
     centre = edge_uv_px.mean(axis=0)
@@ -386,9 +425,37 @@ def _family_lines(
         if fitted is not None:
             out.append(fitted)
     if not out:
-        return np.zeros((0, 2))
+        return np.zeros((0, 2)), np.zeros((0, 3))
     merged = _oriented(np.array(out), normal)
-    return merged[np.argsort(_positions(merged, centre, normal))]
+    bends = np.array([_bend(line, edge_uv_px, edge_normal_rad, config) for line in merged])
+    # Where the curve crosses the line through the grid's centre, across the family.
+    foot = _frame_points(merged, bends, centre)
+    keep = _distinct(foot, config.merge_px)
+    along = (foot[keep] - centre) @ normal
+    order = np.argsort(along)
+    return merged[keep][order], bends[keep][order]
+
+
+def _frame_points(lines: np.ndarray, bends: np.ndarray, near_px: np.ndarray) -> np.ndarray:
+    """Give each curve's point (k, 2) level with ``near_px`` (2,) along its line."""
+    out = []
+    for line, coef in zip(lines, bends, strict=True):
+        n = _normals(line[None])[0]
+        d = np.array([-n[1], n[0]])
+        t, _ = _frame(line, near_px[None])
+        out.append(line[0] * n + t[0] * d + np.polyval(coef, t[0]) * n)
+    return np.array(out).reshape(-1, 2)
+
+
+def _distinct(points_px: np.ndarray, merge_px: float) -> np.ndarray:
+    """Give which points (k, 2) to keep: the first of any closer than ``merge_px`` (two
+    Hough clusters on the halves of one arc become one curve)."""
+    keep = np.ones(len(points_px), bool)
+    for i in range(len(points_px)):
+        if keep[i]:
+            close = np.linalg.norm(points_px[i + 1 :] - points_px[i], axis=1) < merge_px
+            keep[i + 1 :] &= ~close
+    return keep
 
 
 def _cross(line_a: np.ndarray, line_b: np.ndarray) -> np.ndarray:
@@ -466,22 +533,62 @@ def _refine_crossing(
     return point
 
 
+def _tangents(lines: np.ndarray, bends: np.ndarray, uv_px: np.ndarray) -> np.ndarray:
+    """Give each curve's tangent line (rho, theta) level with points (k, m, 2) along it,
+    shape (k, m, 2) (curve k at points [k, :])."""
+    n = _normals(lines)[:, None, :]
+    d = np.stack([-n[..., 1], n[..., 0]], axis=-1)
+    t = np.einsum("kmi,kmi->km", uv_px - lines[:, None, :1] * n, d)
+    b2, b1, b0 = (bends[:, i : i + 1] for i in range(3))
+    off = (b2 * t + b1) * t + b0
+    slope = 2.0 * b2 * t + b1
+    point = lines[:, None, :1] * n + t[..., None] * d + off[..., None] * n
+    normal = n - slope[..., None] * d
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    rho = np.einsum("kmi,kmi->km", point, normal)
+    return np.stack([rho, np.arctan2(normal[..., 1], normal[..., 0])], axis=-1)
+
+
+def _cross_curves(
+    lines: tuple[np.ndarray, np.ndarray], bends: tuple[np.ndarray, np.ndarray], rounds: int = 5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Give every crossing (n, m, 2) of the curves of two families, by crossing their
+    tangents where they last met, and the tangents there, (n, m, 2) each."""
+    point = _cross(*lines)
+    for _ in range(rounds):
+        ta = _tangents(lines[0], bends[0], point)
+        tb = np.swapaxes(_tangents(lines[1], bends[1], np.swapaxes(point, 0, 1)), 0, 1)
+        point = _cross_pairs(ta, tb)
+    return point, ta, tb
+
+
+def _cross_pairs(line_a: np.ndarray, line_b: np.ndarray) -> np.ndarray:
+    """Give the crossing of each line pair, lines (..., 2) each, shape (..., 2)."""
+    shape = line_a.shape[:-1]
+    flat = _cross(line_a.reshape(-1, 2), line_b.reshape(-1, 2))
+    idx = np.arange(flat.shape[0])
+    return flat[idx, idx].reshape(*shape, 2)
+
+
 def _crossings(
-    lines: tuple[np.ndarray, np.ndarray], edges: np.ndarray, normal_rad: np.ndarray,
-    valid: np.ndarray, config: HoughGridConfig,
+    lines: tuple[np.ndarray, np.ndarray], bends: tuple[np.ndarray, np.ndarray],
+    edges: np.ndarray, normal_rad: np.ndarray, valid: np.ndarray, config: HoughGridConfig,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Give the crossings on the grid, (M, 2) undistorted px, and their lattice ids (M, 2)."""
-    coarse = _cross(*lines)
+    coarse, tangent_a, tangent_b = _cross_curves(lines, bends)
     radius = np.minimum(config.window_share * _spacing(coarse), config.window_max_px)
     h, w = edges.shape
     uv, ij = [], []
     for i, j in np.ndindex(coarse.shape[:2]):
         start = coarse[i, j]
-        if not (0 <= start[0] < w and 0 <= start[1] < h) or not valid[int(start[1]), int(start[0])]:
+        if not (np.all(np.isfinite(start)) and 0 <= start[0] < w and 0 <= start[1] < h):
+            continue
+        if not valid[int(start[1]), int(start[0])]:
             continue
         point = _refine_crossing(
-            start, float(radius[i, j]), (lines[0][i], lines[1][j]), edges, normal_rad, config
-        )
+            start, float(radius[i, j]), (tangent_a[i, j], tangent_b[i, j]), edges, normal_rad,
+            config,
+        )  # fmt: skip
         if point is not None:
             uv.append(point)
             ij.append((i, j))
@@ -504,9 +611,12 @@ def _distort(
 
 def _grid_of(
     edges: np.ndarray, valid: np.ndarray, config: HoughGridConfig
-) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray] | str:
-    """Give the line families of one lines picture and their crossings (undistorted px,
-    (M, 2), and lattice ids, (M, 2)), or why there are none."""
+) -> (
+    tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray]
+    | str
+):
+    """Give the line families of one lines picture, their bends, and their crossings
+    (undistorted px, (M, 2), and lattice ids, (M, 2)), or why there are none."""
     normal_rad = _orientation(edges)
     raw_lines = _hough(edges, config)
     families = _families(raw_lines, config)
@@ -515,16 +625,14 @@ def _grid_of(
     ev, eu = np.nonzero(edges)
     edge_uv = np.stack([eu, ev], 1).astype(np.float64)
     edge_normal = normal_rad[ev, eu]
-    lines = (
-        _family_lines(raw_lines[families[0]], edge_uv, edge_normal, config),
-        _family_lines(raw_lines[families[1]], edge_uv, edge_normal, config),
-    )
+    fam = [_family_lines(raw_lines[f], edge_uv, edge_normal, config) for f in families]
+    lines, bends = (fam[0][0], fam[1][0]), (fam[0][1], fam[1][1])
     if min(len(f) for f in lines) < config.min_lines:
         return f"{len(lines[0])} and {len(lines[1])} gap lines"
-    uv_und, ij = _crossings(lines, edges, normal_rad, valid, config)
+    uv_und, ij = _crossings(lines, bends, edges, normal_rad, valid, config)
     if len(uv_und) == 0:
         return "the gap lines do not cross on edges"
-    return lines, uv_und, ij
+    return lines, bends, uv_und, ij
 
 
 def find_grids(
@@ -571,9 +679,10 @@ def find_grids(
         if isinstance(found, str):
             out.append(_no_grid(f"no facet grid: {found}"))
             continue
-        lines, uv_und, ij = found
+        lines, bends, uv_und, ij = found
         log.debug("hough grid: %d x %d lines, %d crossings", *map(len, lines), len(ij))
-        out.append(HoughGrid(lines, _distort(uv_und, camera_matrix, dist_coeffs), uv_und, ij))
+        uv = _distort(uv_und, camera_matrix, dist_coeffs)
+        out.append(HoughGrid(lines, uv, uv_und, ij, bends=bends))
     return out
 
 

@@ -52,7 +52,7 @@ class NoPriorConfig:
     border_px: float = 8.0  # predicted crossings nearer the picture's border are not missed
     min_points: int = 8  # labelled crossings for a pose (6 fit a wrong labelling as well)
     min_lines_each: int = 3  # ... on at least this many lines of each family
-    max_rms_px: float = 0.7  # worse fits are not trusted (wrong labellings: 0.8-1.4)
+    max_rms_px: float = 1.0  # worse fits are not trusted
     min_facing_share: float = 0.8  # of the crossings seen from the mirror side
     tie_margin: float = 1.0  # labellings scoring within this of the best are as good
     refits: int = 3  # reassociate-and-refit rounds per labelling
@@ -124,11 +124,15 @@ class DesignLattice:
         that meet there (both sides of a gap, one at the outer edges).
     y_m : (By,) ndarray
         Lines across it (column boundaries).
+    gap_x, gap_y : (Bx,), (By,) bool ndarrays
+        The lines that are gaps (facets on both sides), not the collector's edges.
     """
 
     x_m: np.ndarray
     z_m: np.ndarray
     y_m: np.ndarray
+    gap_x: np.ndarray
+    gap_y: np.ndarray
 
     def points(self, ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
         """Give the crossings (N, 3) of lines ``ix`` (N,) and ``iy`` (N,): the midpoint of
@@ -159,6 +163,8 @@ def design_lattice(design: TroughDesign, merge_gap_m: float) -> DesignLattice:
         np.array([b.mean() for b in xs]),
         np.array([design.surface_z(b).mean() for b in xs]),
         np.array([b.mean() for b in ys]),
+        np.array([len(b) == 2 for b in xs]),
+        np.array([len(b) == 2 for b in ys]),
     )
 
 
@@ -227,6 +233,9 @@ class _Scorer:
         self.config = config
         self.obs_px = grid.uv_undistorted_px
         self.points_world, self.design_ij = lattice.all_points()
+        self.gap_crossing = (
+            lattice.gap_x[self.design_ij[:, 0]] & lattice.gap_y[self.design_ij[:, 1]]
+        )
         self.fov = camera_r.max_normalised_radius()
 
     def _project(self, pose: Rigid3) -> tuple[np.ndarray, np.ndarray]:
@@ -281,8 +290,14 @@ class _Scorer:
         return obs[mutual], cand[near_des[mutual]]
 
     def _missing(self, uv: np.ndarray, shows: np.ndarray, matched: np.ndarray) -> int:
-        """Give how many design crossings the pose puts well inside the picture unfound."""
+        """Give how many gap crossings the pose puts well inside the picture unfound.
+
+        Crossings on the collector's edges are not counted: a reading of thin gaps alone
+        never finds them, and counting them would favour the labelling that puts the
+        edges out of the picture.
+        """
         inside = shows & self.camera_r.without_distortion().in_image(uv, self.config.border_px)
+        inside &= self.gap_crossing
         inside[matched] = False
         return int(inside.sum())
 
@@ -379,6 +394,51 @@ def _candidates(
     return sorted(fits.values(), key=lambda f: (-f.score, f.rms_px))
 
 
+def _relabelled(fit: _Fit, lattice: DesignLattice, design: TroughDesign) -> list[Rigid3]:
+    """Give the starts of the labellings a picture cannot tell from ``fit``'s: its pose
+    with the collector moved by whole columns, half turned about its centre, or both.
+
+    A crossing relabelled k columns on lies ``y_m[iy + k] - y_m[iy]`` further along y,
+    so the camera that sees it where it was is moved back as much.
+    """
+    y_mid = 0.5 * (design.y_edges_m[0, 0] + design.y_edges_m[-1, 1])
+    half = Rigid3(np.diag([-1.0, -1.0, 1.0]), np.array([0.0, 2.0 * y_mid, 0.0]))
+    n_y = len(lattice.y_m)
+    out = []
+    for turn in (Rigid3.identity(), half):
+        base = fit.pose * turn
+        iy = fit.design_ij[:, 1] if turn is not half else n_y - 1 - fit.design_ij[:, 1]
+        for k in range(-int(iy.min()), n_y - int(iy.max())):
+            if k == 0 and turn is not half:
+                continue
+            step = float(np.mean(lattice.y_m[iy + k] - lattice.y_m[iy]))
+            out.append(base * Rigid3(np.eye(3), np.array([0.0, -step, 0.0])))
+    return out
+
+
+def _tied(
+    best: _Fit, scorer: _Scorer, lattice: DesignLattice, design: TroughDesign,
+    config: NoPriorConfig,
+) -> list[_Fit]:  # fmt: skip
+    """Give the best labelling and those a column shift or the half turn away that fit as
+    well (within ``tie_margin`` of its score).
+
+    A shifted labelling that explains more than ``best`` replaces it (the labellings
+    scored in full are a sample), and its neighbours are tried in turn.
+    """
+    for _ in range(len(lattice.y_m)):
+        fits = [best]
+        for start in _relabelled(best, lattice, design):
+            fit = scorer.fit(start)
+            if fit is not None and fit.rms_px <= config.max_rms_px:
+                fits.append(fit)
+        top = max(fits, key=lambda f: (f.score, -f.rms_px))
+        if top.score <= best.score + config.tie_margin:
+            return [f for f in fits if f.score >= best.score - config.tie_margin]
+        best = top
+    return [best]
+
+
 def _best_first(labelled: tuple[HoughGrid, list[_Fit]]) -> tuple[float, float]:
     """Give the sort key of a reading by its best labelling (none: last)."""
     fits = labelled[1]
@@ -445,7 +505,8 @@ def pose_without_prior(
             f"({len(grid.lines[0])} x {len(grid.lines[1])} lines)",
             grid=grid,
         )
-    tied = [f for f in fits if f.score >= fits[0].score - config.tie_margin]
+    scorer = _Scorer(grid, camera_r, design, lattice, config)
+    tied = _tied(fits[0], scorer, lattice, design, config)
     best = min(tied, key=_convention)
     half_turn = any(_convention(f)[0] != _convention(best)[0] for f in tied)
     shifted = any(
