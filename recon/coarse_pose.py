@@ -41,11 +41,11 @@ class CoarseConfig:
     # sigmas, in steps of this scale of the picture (the refinement's basin is about
     # +-10 % in scale).
     depth_sigmas: float = 2.0
-    scale_step: float = 1.2
-    roll_deg: tuple[float, ...] = (-3.0, 3.0)  # starts turned about the optical axis
-    search_px: int = 350  # long side of the picture the translation search runs on
-    quick_points_per_edge: int = 4  # model of the quick refinement on that picture
-    quick_steps: int = 5  # its iterations
+    scale_step: float = 1.15
+    roll_deg: tuple[float, ...] = (-4.5, -1.5, 1.5, 4.5)  # starts turned about the optical axis
+    search_px: int = 250  # long side of the picture the translation search runs on
+    quick_points_per_edge: int = 3  # model of the quick refinement on that picture
+    quick_steps: int = 4  # its iterations
     refine_best: int = 3  # best quick refinements refined in full
     same_px: float = 2.0  # ... unless their model points lie this close (median) to a better one's
     # A pose this far from the prior (in sigmas, squared) pays this much (px) on its mean
@@ -398,8 +398,8 @@ def _starts(prior: Rigid3, model: _Model, config: CoarseConfig) -> list[Rigid3]:
     depth = float(np.median(prior.apply(model.points_m)[:, 2]))
     reach = config.depth_sigmas * config.prior_sigma_m
     # Scales of the picture from the camera moved back by ``reach`` to moved in by it (at
-    # most to half the depth), in even steps of log scale.
-    lo = np.log(depth / (depth + reach)) / np.log(config.scale_step)
+    # most to twice or half the depth), in even steps of log scale.
+    lo = np.log(depth / min(depth + reach, 2.0 * depth)) / np.log(config.scale_step)
     hi = np.log(depth / max(depth - reach, 0.5 * depth)) / np.log(config.scale_step)
     steps = sorted(range(round(lo), round(hi) + 1), key=abs)
     out = []
@@ -450,7 +450,7 @@ def coarse_pose(
     dist = edge_distance_map(reduced, config.wide_cap_px, vanishing, config.along_tol_deg)
     model = _Model.of(design, config.points_per_edge)
     # The translation search, and a quick refinement of each of its readings, run on a
-    # picture about 350 px long (at most half the reduced one): several times cheaper, and
+    # picture about 250 px long (at most half the reduced one): several times cheaper, and
     # the wide cap gives it a basin a rotated or rescaled model still falls into.
     sf = min(0.5, config.search_px / max(reduced.shape))
     half = np.stack([cv2.resize(d, None, fx=sf, fy=sf, interpolation=cv2.INTER_AREA) for d in dist])
