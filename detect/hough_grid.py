@@ -1,16 +1,20 @@
 """The facet-gap lattice of one image with no pose prior: Canny, Hough lines, intersections.
 
 The reference study's second way of finding points of interest (NREL 2023): denoise and
-binarise the picture, take Canny edges, find straight lines by the Hough transform, sort
+binarise the picture, take its edges, find straight lines by the Hough transform, sort
 them into the two directions of the facet grid and intersect them. Everything here is in
 pixels of the reduced image (:class:`detect.preprocess.GreyImage`); 3D and the design are
 recon's (``recon.no_prior`` labels the lattice and solves the pose).
 
 The picture is undistorted first: the gaps along the trough are straight in 3D and only
 an undistorted picture shows them straight, as the Hough transform needs. The gaps across
-the trough follow the parabola and are curved in any picture; their Hough line is a chord,
-so every crossing is measured again from the edge pixels about it (a short arc is
-straight to a fraction of a pixel).
+the trough follow the parabola and are arcs in any picture; their Hough line is a chord,
+so each line is followed along its pixels as a quadratic, and every crossing is measured
+again from the pixels about it (a short arc is straight to a fraction of a pixel).
+
+The picture is read three ways (mirrors brighter than the ground, darker, and the thin
+gaps alone); :func:`find_grids` gives the lattice of each, :func:`find_grid` the one
+whose lines cross most often.
 """
 
 from __future__ import annotations
@@ -357,8 +361,9 @@ def _refit(
 ) -> np.ndarray | None:  # fmt: skip
     """Give one line (rho_px, theta_rad) fitted to the edge pixels of a cluster's lines.
 
-    The pixels of both flanks of a gap are fitted together: their line is the gap's
-    centre line. Pixels turned away from the cluster's direction (crossing gaps) are not.
+    Where a gap still shows two flanks (wider than the closing), both are fitted
+    together: their line is the gap's centre line. Pixels turned away from the cluster's
+    direction (crossing gaps) are not.
     """
     near = (_distance(members, edge_uv_px) <= config.band_px).any(axis=1)
     mean = _mean_normal(members)

@@ -214,11 +214,13 @@ def _solve(points_world: np.ndarray, xy_norm: np.ndarray, start: Rigid3 | None) 
     if start is None:
         ok, rvec, tvec = cv2.solvePnP(obj, img, eye, None, flags=cv2.SOLVEPNP_SQPNP)
     else:
-        rvec, tvec = start.rotvec().reshape(3, 1), start.translation.reshape(3, 1).copy()
+        rvec, _ = cv2.Rodrigues(start.rotation)
+        tvec = start.translation.reshape(3, 1).copy()
         ok, rvec, tvec = cv2.solvePnP(
             obj, img, eye, None, rvec, tvec, True, flags=cv2.SOLVEPNP_ITERATIVE
         )
-    return Rigid3.from_rotvec(rvec.reshape(3), tvec.reshape(3)) if ok else None
+    # OpenCV's Rodrigues, not scipy's: this runs for every labelling tried.
+    return Rigid3(cv2.Rodrigues(rvec)[0], tvec.reshape(3)) if ok else None
 
 
 class _Scorer:
@@ -377,7 +379,13 @@ def _candidates(
     """
     xy = scorer.normalised(grid.uv_undistorted_px)
     rough = []
+    seen = set()
     for obs, ij in _hypotheses(grid, lattice, config.max_dropped):
+        # Labellings that differ only in lines with no crossing label the same crossings.
+        key = (obs.tobytes(), ij.tobytes())
+        if key in seen:
+            continue
+        seen.add(key)
         if len(obs) >= config.min_points:
             found = _rough(lattice.points(ij[:, 0], ij[:, 1]), xy[obs], config.min_points)
             if found is not None:

@@ -4,7 +4,8 @@ Scores each view of out/bench_detect/<preset>/ (rendered there if missing, as
 scripts/bench_detect.py does): ``hough_success_share`` (a pose whose design corners
 reproject within 5 px of the truth, median, once the labelling convention is undone: the
 half turn and whole-column shifts the picture cannot tell apart), ``hough_exact_share``
-(the same with the ids as labelled), ``hough_corner_px_median`` (median over the good
+(the same with the ids as labelled), ``hough_wrong_poses`` (poses given that are not
+right even so), ``hough_corner_px_median`` (median over the good
 views of that median, full-resolution pixels) and ``hough_time_s`` (per image, decode
 included).
 """
@@ -67,7 +68,7 @@ def _errors(scene, index: int, pose: Rigid3) -> tuple[float, float]:
 def _bench_preset(name: str) -> dict:
     config, folder = load_scene(name)
     scene = build_scene(config, folder)
-    exact, good, errs, times, messages = 0, 0, [], [], []
+    exact, good, wrong, errs, times, messages = 0, 0, 0, [], [], []
     views = VIEWS.get(name, (0,))
     for i in views:
         path = ROOT / name / scene.image_names[i]
@@ -85,11 +86,14 @@ def _bench_preset(name: str) -> dict:
         if relabelled <= GOOD_PX:
             good += 1
             errs.append(relabelled)
+        else:
+            wrong += 1
         log.info("%s %s: %.2f px as labelled, %.2f px relabelled", name, path.name, as_given,
                  relabelled)  # fmt: skip
     return {
         "success": good / len(views),
         "exact": exact / len(views),
+        "wrong": wrong,
         "px": float(np.median(errs)) if errs else None,
         "time": float(np.median(times)),
         "messages": messages,
@@ -99,11 +103,13 @@ def _bench_preset(name: str) -> dict:
 def run() -> dict:
     """Give the no-prior pose figures per preset."""
     cv2.setNumThreads(1)
-    keys = ("success_share", "exact_share", "corner_px_median", "time_s", "messages")
+    keys = ("success_share", "exact_share", "wrong_poses", "corner_px_median", "time_s", "messages")
     out: dict[str, dict] = {f"hough_{k}": {} for k in keys}
     for name in preset_names():
         r = _bench_preset(name)
-        for key, value in zip(keys, ("success", "exact", "px", "time", "messages"), strict=True):
+        for key, value in zip(
+            keys, ("success", "exact", "wrong", "px", "time", "messages"), strict=True
+        ):
             out[f"hough_{key}"][name] = r[value]
     return out
 
