@@ -56,7 +56,7 @@ class NoPriorConfig:
     min_facing_share: float = 0.8  # of the crossings seen from the mirror side
     tie_margin: float = 1.0  # labellings scoring within this of the best are as good
     refits: int = 3  # reassociate-and-refit rounds per labelling
-    max_dropped: int = 1  # image lines per family a labelling may leave out (beyond surplus)
+    max_dropped: int = 2  # image lines per family a labelling may leave out (beyond surplus)
     refine_best: int = 60  # labellings, best fitting their own crossings, scored in full
 
     @classmethod
