@@ -4,20 +4,26 @@ The reference study's second method (NREL 2023): the facet-gap lines and their c
 (detect.hough_grid) are labelled with the design's gap lines, and PnP on the labelled
 crossings gives the pose from which the prediction pipeline (recon.predict) takes over.
 
-Every labelling the design allows is tried: which image family runs along the trough
-(constant x: the row boundaries) and which across it (constant y: the column boundaries),
-each family's direction, and its offset within the design's lines. Each gives a pose
-(SQPnP); the pose reprojects every design crossing, takes the image crossings it
-explains, and is fitted again to them. The labelling that explains the most crossings
-and predicts the fewest that are not there wins.
+Every labelling the design allows is tried, on every reading of the picture: which image
+family runs along the trough (constant x: the row boundaries) and which across it
+(constant y: the column boundaries), each family's direction, its offset within the
+design's lines, and which image lines are not gaps (shadow edges, the receiver). Each
+gives a pose (SQPnP) from its own crossings; the best of those reproject every design
+crossing, take the image crossings they explain, and are fitted again to them. The
+labelling that explains the most crossings and predicts the fewest gap crossings that
+are not there wins; a pose needs crossings on three lines of each family.
 
 Two ambiguities are in the grid itself. A half turn of the collector about its centre
 gives the same picture of a symmetric design, and a labelling shifted by whole columns
-fits a partial view of a long collector as well as the true one. With no prior they are
-settled by convention: the camera is put on the +x side of the trough, and the lowest
-column in view is the lowest the design allows. ``labelled_within_image`` and the message
-say when that happened; when both ends of the collector are in view, the shifted
-labellings predict crossings on the ground and the columns are determined.
+fits a partial view of a long collector as well as the true one. Both are scored
+explicitly from the winner; with no prior, ties are settled by convention: the camera on
+the +x side of the trough first, then the lowest columns. ``labelled_within_image`` and
+the message say when that happened; when the collector's ends are in view, the shifted
+labellings lose the crossings there and the columns are determined.
+
+The pose is a start, not a verdict: on cluttered pictures (shadows, the receiver beside
+the vertex gap) a wrong labelling can fit, and the caller confirms the pose from the
+corners it predicts (recon.detect_image's acceptance and column check).
 """
 
 from __future__ import annotations
@@ -174,7 +180,7 @@ class _Fit:
 
     score: float
     rms_px: float
-    pose: Rigid3  # cam_from_world, normalised camera
+    pose: Rigid3  # cam_from_world (the same for the reduced and the full camera)
     obs: np.ndarray  # (N,) indices of the image crossings explained
     design_ij: np.ndarray  # (N, 2) their design line indices
 
@@ -186,9 +192,9 @@ def _family_labels(
     with -1 for a line left unlabelled (a shadow edge, the receiver).
 
     The lines keep their order (either way round) and may skip lines of the design only
-    at the ends (a partial view); image lines may be dropped, those with the fewest
-    crossings first, up to ``max_dropped`` (more when there are more lines than the design
-    has). ``crossings`` (n_lines,) counts each line's crossings.
+    at the ends (a partial view). Up to ``max_dropped`` image lines may be left out (and
+    as many more as the picture has lines beyond the design's), chosen among the two
+    more than that with the fewest crossings; ``crossings`` (n_lines,) counts them.
     """
     out = []
     weakest = np.argsort(crossings, kind="stable")
