@@ -2,12 +2,16 @@
 
 Pipeline (reference study, with the prediction method as the main path):
 
-1. coarse pose from the prior by chamfer matching on a reduced image (recon.coarse_pose);
+1. a starting pose: from the drone's prior by chamfer matching on a reduced image
+   (recon.coarse_pose); from corners a person clicked (recon.clicks, the study's first
+   method); or, with neither, from the Hough lattice of the gaps labelled against the
+   design (recon.no_prior, the study's second method);
 2. predict every corner with lens distortion, measure each from its facet's two edges at
    full resolution, refit the pose (robust PnP from the current one), in windows of
    30, 6 and 2.5 px; only the last pass fits edge models (detect.edge_fit);
-3. the column offset: the grid relabelled by whole columns, each labelling scored by the
-   corners it explains (recon.column_check); ambiguous images are dropped;
+3. with a drone prior, the column offset: the grid relabelled by whole columns, each
+   labelling scored by the facet edges it explains (recon.column_check); ambiguous images
+   are dropped;
 4. acceptance (enough corners agree with the pose, RMS bounded) and a calibrated
    confidence per corner (detect.confidence); corners far from the pose's reprojection
    are reported missing, never moved there; those and the corners not found get a second
@@ -33,6 +37,7 @@ from recon.coarse_pose import CoarseConfig, coarse_pose
 from recon.column_check import ColumnConfig, column_pitch_m, column_verdict, shifted
 from recon.design import TroughDesign
 from recon.measure_pass import measure_pass, quick
+from recon.no_prior import NoPriorConfig, pose_without_prior
 from recon.predict import PredictConfig, Prediction, predict
 from recon.transforms import Rigid3
 
@@ -60,6 +65,7 @@ class DetectConfig:
     # pose's reprojection (0: not), kept if they agree with it this closely.
     second_look_px: float = 1.0
     second_look_agree_px: float = 0.35
+    no_prior: NoPriorConfig = field(default_factory=NoPriorConfig)
 
     @classmethod
     def from_dict(cls, data: dict) -> DetectConfig:
@@ -98,12 +104,19 @@ class ImageDetection:
     skipped : str
         Why the image gave nothing; empty when it was used.
     pnp_rms_px : float
+    note : str
+        What a user should know of an image that was used (ids by convention, ...).
+    ids_by_convention : bool
+        With no prior, the ids along the trough or the half turn are a convention of this
+        image alone (see recon.no_prior), not consistent across views.
     """
 
     observations: Observations
     cam_from_world: Rigid3 | None
     skipped: str = ""
     pnp_rms_px: float = float("nan")
+    note: str = ""
+    ids_by_convention: bool = False
 
 
 def _fine(
@@ -285,14 +298,23 @@ def _detect(
             f"{camera.width} x {camera.height}",
         )  # fmt: skip
     noise = noise_sigma(grey.full)
+    method, note, by_convention = "predicted", "", False
     if clicked is not None and len(clicked):
         fine = _from_clicks(grey, camera, design, clicked, noise, config)
     elif prior is None:
-        return ImageDetection(empty, None, "no pose prior (grid ids need one)")
+        # The study's second way: the Hough lattice of the gaps, labelled against the
+        # design, gives the pose the prediction takes over from.
+        found = pose_without_prior(grey, camera, design, config.no_prior)
+        if found.pose is None:
+            return ImageDetection(empty, None, f"no pose prior, and {found.message}")
+        method, note = "hough", f"no pose prior: {found.message}"
+        by_convention = found.labelled_within_image or found.half_turn_by_convention
+        fine = _fine(grey, camera, design, found.pose, noise, config)
     else:
         fine = _from_prior(grey, camera, design, prior, noise, config, name)
     if not isinstance(fine, str):
-        result = _finish(grey, camera, design, fine, noise, config, name)
+        result = _finish(grey, camera, design, fine, noise, config, name, method)
+        result = replace(result, note=note, ids_by_convention=by_convention)
     else:
         result = ImageDetection(empty, None, fine)
     if clicked is None or not len(clicked):
@@ -307,9 +329,10 @@ def _detect(
 def _finish(
     grey: GreyImage, camera: Camera, design: TroughDesign,
     fine: tuple[Rigid3, Prediction, CornerMeasurements], noise: float, config: DetectConfig,
-    name: str,
+    name: str, method: str = "predicted",
 ) -> ImageDetection:  # fmt: skip
-    """Give the corners the final pose confirms, with their confidence."""
+    """Give the corners the final pose confirms, with their confidence; ``method`` names
+    how the points of interest were found (the observations' method column)."""
     empty = Observations.empty((name,))
     pose, pred, meas = fine
     if len(pred) == 0:
@@ -347,7 +370,7 @@ def _finish(
     n = int(keep.sum())
     obs = Observations(
         (name,), np.zeros(n, np.int64), pred.ids[keep, 0], pred.ids[keep, 1], pred.ids[keep, 2],
-        meas.uv_px[keep], conf[keep], np.full(n, "predicted"),
+        meas.uv_px[keep], conf[keep], np.full(n, method),
     )  # fmt: skip
     log.debug("%s: %d corners, PnP RMS %.2f px", name, n, rms)
     return ImageDetection(obs, pose, "", rms)

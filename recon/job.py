@@ -154,6 +154,15 @@ def detect_task(task: DetectTask) -> ImageResult:
                 task.config or DetectConfig(), clicked=task.clicked,
             )  # fmt: skip
         result = ImageResult(name, found.observations, found.skipped)
+        if found.ids_by_convention:
+            # Ids that are a convention of one image (no prior: a half turn, or whole
+            # columns) would join wrong tracks across views: the flight does without.
+            result = ImageResult(
+                name, Observations.empty((name,)),
+                f"ids labelled within the image only, not across views ({found.note})",
+            )  # fmt: skip
+        elif found.note:
+            log.info("%s: %s", name, found.note)
     except ImageReadError as exc:
         result = ImageResult(name, Observations.empty((name,)), _short_reason(str(exc), name))
     seconds = time.perf_counter() - start

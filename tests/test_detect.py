@@ -76,6 +76,52 @@ def test_one_confidence_threshold_sets_what_is_reported():
     np.testing.assert_allclose(every.uv_px[pick], sure.uv_px)
 
 
+def _half_turned(scene, observations):
+    """Give the observations with ids turned half about the collector's centre."""
+    rows, cols = scene.design.n_rows, scene.design.n_cols
+    return replace(
+        observations,
+        row=rows - 1 - observations.row,
+        col=cols - 1 - observations.col,
+        corner=(observations.corner + 2) % 4,
+    )
+
+
+@pytest.mark.parametrize("view", [0, 1])
+def test_no_prior_finds_the_grid_and_says_what_is_convention(view):
+    # The study's second method: Hough lattice, labelled against the design, then the
+    # prediction. The two views look at the trough from opposite sides: with no prior
+    # one of them is labelled half turned, and says so.
+    scene = small_scene(noise=0.02, shot_noise=0.02, blur_px=1.0)
+    grey = grey_from_bytes(render_image(scene, view), f"view {view}")
+    result = detect_image(grey, "v", scene.camera, scene.design, None, config_for(scene))
+    assert not result.skipped, result.skipped
+    obs = result.observations
+    assert set(obs.method) == {"hough"}
+    as_given, turned = score(scene, view, obs), score(scene, view, _half_turned(scene, obs))
+    right = as_given if as_given["wrong"] == 0 else turned
+    assert right["wrong"] == 0  # one labelling or the other, for every corner
+    assert len(right["errs"]) >= 0.8 * right["visible"]
+    assert 0.005 < np.median(right["errs"]) < 0.3
+    if right is turned:
+        assert result.ids_by_convention and "half turn" in result.note
+
+
+def test_a_flight_leaves_out_ids_that_are_one_image_convention(tmp_path):
+    # Through the job (reconstruct): half-turn-by-convention ids would join wrong tracks.
+    from recon.job import Parallel, detect_flight
+
+    scene = small_scene(noise=0.02, shot_noise=0.02)
+    path = tmp_path / "view.png"
+    path.write_bytes(render_image(scene, 0))
+    (result,) = detect_flight(
+        [path], scene.camera, scene.design, {}, None, Parallel(progress=False),
+        config=config_for(scene),
+    )  # fmt: skip
+    assert len(result.observations) == 0
+    assert "ids labelled within the image only" in result.skipped
+
+
 def test_no_trough_gives_no_corners_and_a_reason(tmp_path):
     scene = small_scene()
     rng = np.random.default_rng(0)

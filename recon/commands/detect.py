@@ -98,6 +98,10 @@ def run(args: argparse.Namespace) -> int:
         if result.skipped:
             log.warning("%s: skipped: %s", path.name, result.skipped)
             skipped.append({"image": path.name, "reason": result.skipped})
+        elif result.ids_by_convention:
+            log.warning("%s: ids labelled within this image only: %s", path.name, result.note)
+        elif result.note:
+            log.info("%s: %s", path.name, result.note)
         parts.append(result.observations)
         log.info("%s: %d corners (%d of %d)", path.name, len(result.observations), i, len(images))
         if args.overlay:

@@ -93,7 +93,8 @@ def load_priors(images: list[Path], design, poses: Path | None, clicked: bool = 
         return priors_from_exif(images, design.site)
     log.warning(
         "no pose priors: give --poses, or a [site] in the design for EXIF GPS priors; "
-        "images without a prior%s are skipped", " or clicks" if clicked else "",
+        "images without a prior%s are read from their gap lattice alone, and used only "
+        "where the picture fixes the ids", " or clicks" if clicked else "",
     )  # fmt: skip
     return {}
 
