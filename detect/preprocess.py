@@ -149,7 +149,7 @@ def edge_distance_map(
     med = float(np.median(sample))
     spread = 1.4826 * float(np.median(np.abs(sample - med)))
     lines = blackhat > max(level, 3.0, med + 6.0 * spread)
-    median = float(np.median(blurred))
+    median = float(np.median(blurred[::4, ::4]))
     # Canny's thresholds clear the noise too: the median gradient (L1, as Canny's) is the
     # noise's over the plain areas that fill most of a picture.
     small = blurred[::2, ::2]

@@ -119,7 +119,9 @@ class _DistanceMap:
             if not pick.any():
                 continue
             # The point and its four neighbours a pixel away in one remap: central
-            # differences of the bilinear map, the slope the least squares sees.
+            # differences of the bilinear map, the slope the least squares sees. One
+            # channel at a time: OpenCV interpolates a single float channel exactly, and
+            # several on a 1/32 px grid.
             uv = uv_px[pick].astype(np.float32)[None] + _NEIGHBOURS_PX[:, None]
             d = cv2.remap(self.maps[k], uv[..., 0], uv[..., 1], cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
@@ -166,12 +168,25 @@ def _project_cam(camera: Camera, points_cam: np.ndarray, reach: float = 1.0) -> 
     return uv
 
 
+def _skew(v: np.ndarray) -> np.ndarray:
+    """Give the (3, 3) matrix of the cross product with ``v`` (3,)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _rotation(rotvec: np.ndarray) -> np.ndarray:
+    """Give the (3, 3) rotation of a rotation vector (rad), by Rodrigues' formula (a
+    tenth of scipy's cost, asked for at every residual evaluation)."""
+    theta = float(np.linalg.norm(rotvec))
+    k = _skew(rotvec)
+    if theta < 1e-8:
+        return np.eye(3) + k
+    return np.eye(3) + np.sin(theta) / theta * k + (1.0 - np.cos(theta)) / theta**2 * (k @ k)
+
+
 def _left_jacobian(rotvec: np.ndarray) -> np.ndarray:
     """Give SO(3)'s left Jacobian (3, 3): exp(w + d) = exp(J d) exp(w) to first order."""
     theta = float(np.linalg.norm(rotvec))
-    k = np.array(
-        [[0.0, -rotvec[2], rotvec[1]], [rotvec[2], 0.0, -rotvec[0]], [-rotvec[1], rotvec[0], 0.0]]
-    )
+    k = _skew(rotvec)
     if theta < 1e-6:
         return np.eye(3) + 0.5 * k
     return (
@@ -192,7 +207,7 @@ def _residual_jacobian(
     Written out rather than through Camera.project: it runs a few hundred times per
     image on a few hundred points, where numpy's per-call overhead is most of the cost.
     """
-    turned = points_cam @ Rigid3.from_rotvec(x[:3], np.zeros(3)).rotation.T
+    turned = points_cam @ _rotation(x[:3]).T
     moved = turned + x[3:]
     z = moved[:, 2]
     front = z > 1e-9
