@@ -11,10 +11,16 @@ than not). The evidence, in order of how well it separates good corners from bad
 - edge fit: RMS residual of the two facet-edge line fits (texture, partial occlusion) (0.80);
 - contrast: depth of the gap line or height of the step in image-noise units (shadow).
 
-Fit data (scripts: bench views): small-fast views 0, 2, 3, et150-orbit 0, 5, 10,
+Fit data (bench views): small-fast views 0, 2, 3, et150-orbit 0, 5, 10,
 et150-lawnmower 3; 482 found, visible corners, 17 % beyond 0.5 px. In-sample, corners
 given p in [0.9, 1] were within 0.5 px 96 % of the time, p in [0.4, 0.8): 68 %,
-p < 0.2: 5 %. Not yet checked on held-out scenes, nor on et150-hard.
+p < 0.2: 5 %.
+
+Checked held out (scripts/fit_confidence.py, after the detector's strip profiles and
+edge-shown column test; the odd-numbered bench views of all four presets, et150-hard
+included: 650 corners, 22 % beyond 0.5 px): p in [0.9, 1]: 98 % within 0.5 px (409
+corners), [0.8, 0.9): 87 %, [0.5, 0.8): 60 %, [0.2, 0.5): 26 %, below 0.2: 16 %. A
+refit on the even-numbered views calibrated no better held out, so the weights stand.
 """
 
 from __future__ import annotations
@@ -36,6 +42,33 @@ class ConfidenceConfig:
     max_sigma_px: float = 3.0
 
 
+def evidence(
+    agreement_px: np.ndarray, residual_px: np.ndarray, contrast_sigma: np.ndarray,
+    sigma_px: np.ndarray, max_sigma_px: float = 3.0,
+) -> np.ndarray:  # fmt: skip
+    """Give the logistic model's inputs, shape (N, 5): 1, agreement, residual, sigma
+    clipped at ``max_sigma_px``, and the natural log of contrast (at least 1)."""
+    sigma = np.minimum(np.nan_to_num(np.asarray(sigma_px, float), nan=np.inf), max_sigma_px)
+    return np.stack(
+        [
+            np.ones_like(sigma),
+            np.asarray(agreement_px, float),
+            np.asarray(residual_px, float),
+            sigma,
+            np.log(np.maximum(np.asarray(contrast_sigma, float), 1.0)),
+        ],
+        axis=1,
+    )
+
+
+def weights(config: ConfidenceConfig) -> np.ndarray:
+    """Give the model's weights (5,) in the order of :func:`evidence`."""
+    return np.array(
+        [config.bias, config.per_agreement_px, config.per_residual_px, config.per_sigma_px,
+         config.per_log_contrast]
+    )  # fmt: skip
+
+
 def corner_confidence(
     agreement_px: np.ndarray,
     residual_px: np.ndarray,
@@ -53,13 +86,7 @@ def corner_confidence(
     found : (N,) bool ndarray
         Unfound corners get 0.
     """
-    sigma = np.minimum(np.nan_to_num(np.asarray(sigma_px, float), nan=np.inf), config.max_sigma_px)
-    z = (
-        config.bias
-        + config.per_agreement_px * np.asarray(agreement_px, float)
-        + config.per_residual_px * np.asarray(residual_px, float)
-        + config.per_sigma_px * sigma
-        + config.per_log_contrast * np.log(np.maximum(np.asarray(contrast_sigma, float), 1.0))
-    )
+    x = evidence(agreement_px, residual_px, contrast_sigma, sigma_px, config.max_sigma_px)
+    z = x @ weights(config)
     p = 1.0 / (1.0 + np.exp(-np.clip(np.nan_to_num(z, nan=-50.0), -50.0, 50.0)))
     return np.where(np.asarray(found), p, 0.0)

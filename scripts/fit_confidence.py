@@ -1,0 +1,131 @@
+"""Fit the corner confidence (detect.confidence) on rendered views with truth, and check it.
+
+Every bench view (scripts/bench_detect.py's VIEWS, cached in out/bench_detect/) is detected
+with no confidence threshold; each corner's evidence is kept with whether it lies within
+0.5 px of its truth. The logistic model is fitted on the even-numbered views of each
+preset and its calibration is printed on the odd-numbered ones (held out): the share of
+corners within 0.5 px per confidence bin should match the bin. Prints the weights to put
+in ConfidenceConfig; changes nothing by itself.
+
+    .venv/bin/python scripts/fit_confidence.py
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+from dataclasses import replace
+
+import numpy as np
+
+import recon.detect_image as detect_image_module
+from detect.confidence import ConfidenceConfig, evidence, weights
+from recon.detect_image import DetectConfig, detect_image
+from scenes.config import load_scene
+from scenes.scene import build_scene, corner_truth, render_image
+
+# A sibling script: run as scripts/fit_confidence.py, scripts/ is on the path.
+from bench_detect import ROOT, VIEWS  # isort: skip
+
+log = logging.getLogger(__name__)
+
+BINS = (0.0, 0.2, 0.5, 0.8, 0.9, 1.0001)
+
+
+def _samples(preset: str, view: int, config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Give the evidence (N, 5) of the corners reported in one view and whether each is
+    within 0.5 px of its truth (N,)."""
+    scene_config, folder = load_scene(preset)
+    scene = build_scene(scene_config, folder)
+    path = ROOT / preset / scene.image_names[view]
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(render_image(scene, view))
+    captured = []
+    original = detect_image_module.corner_confidence
+
+    def capture(agreement, residual, contrast, sigma, found, conf_config):
+        captured.append(evidence(agreement, residual, contrast, sigma, conf_config.max_sigma_px))
+        return original(agreement, residual, contrast, sigma, found, conf_config)
+
+    detect_image_module.corner_confidence = capture
+    try:
+        result = detect_image(
+            path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[view], config
+        )
+    finally:
+        detect_image_module.corner_confidence = original
+    obs = result.observations
+    if not len(obs) or not captured:
+        return np.zeros((0, 5)), np.zeros(0, bool)
+    # With no threshold, the reported corners are those near the pose, in prediction order.
+    x = captured[-1][captured[-1][:, 1] <= config.max_agreement_px]
+    truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, view)}
+    good, keep = [], []
+    for j in range(len(obs)):
+        d = truth[(int(obs.row[j]), int(obs.col[j]), int(obs.corner[j]))]
+        keep.append(bool(d["visible"]))
+        err = np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"]) if d["visible"] else 0
+        good.append(err <= 0.5)
+    keep = np.array(keep)
+    return x[keep], np.array(good)[keep]
+
+
+def fit_logistic(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
+    """Give logistic weights (K,) for ``x`` (N, K) and labels ``y`` (N,), by Newton steps."""
+    w = np.zeros(x.shape[1])
+    for _ in range(50):
+        p = 1.0 / (1.0 + np.exp(-np.clip(x @ w, -50, 50)))
+        grad = x.T @ (p - y) + ridge * w
+        hess = (x * (p * (1 - p))[:, None]).T @ x + ridge * np.eye(len(w))
+        step = np.linalg.solve(hess, grad)
+        w -= step
+        if np.abs(step).max() < 1e-8:
+            break
+    return w
+
+
+def calibration(p: np.ndarray, y: np.ndarray) -> dict[str, str]:
+    """Give, per confidence bin, the share of its corners within 0.5 px and their count."""
+    out = {}
+    for lo, hi in itertools.pairwise(BINS):
+        sel = (p >= lo) & (p < hi)
+        share = f"{100 * y[sel].mean():.0f} %" if sel.any() else "-"
+        out[f"{lo:.1f}-{min(hi, 1.0):.1f}"] = f"{share} of {int(sel.sum())}"
+    return out
+
+
+def run() -> dict:
+    """Give the fitted weights and the calibration, in and out of sample."""
+    config = replace(DetectConfig(), min_confidence=0.0)
+    train_x, train_y, test_x, test_y = [], [], [], []
+    for preset, views in VIEWS.items():
+        for k, view in enumerate(views):
+            x, y = _samples(preset, view, config)
+            (train_x if k % 2 == 0 else test_x).append(x)
+            (train_y if k % 2 == 0 else test_y).append(y)
+            log.info("%s view %d: %d corners, %.0f %% within 0.5 px", preset, view, len(y),
+                     100 * y.mean() if len(y) else 0)  # fmt: skip
+    xa, ya = np.concatenate(train_x), np.concatenate(train_y).astype(float)
+    xb, yb = np.concatenate(test_x), np.concatenate(test_y).astype(float)
+    w = fit_logistic(xa, ya)
+    now = weights(ConfidenceConfig())
+
+    def prob(x: np.ndarray, weights_: np.ndarray) -> np.ndarray:
+        return 1.0 / (1.0 + np.exp(-np.clip(x @ weights_, -50, 50)))
+
+    names = ("bias", "per_agreement_px", "per_residual_px", "per_sigma_px", "per_log_contrast")
+    return {
+        "fitted": dict(zip(names, np.round(w, 3).tolist(), strict=True)),
+        "corners": {"fit": len(ya), "held_out": len(yb)},
+        "beyond_0.5px_share": {"fit": float(1 - ya.mean()), "held_out": float(1 - yb.mean())},
+        "held_out_calibration_fitted": calibration(prob(xb, w), yb),
+        "held_out_calibration_current": calibration(prob(xb, now), yb),
+        "fit_calibration_fitted": calibration(prob(xa, w), ya),
+    }
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    print(json.dumps(run(), indent=1))
