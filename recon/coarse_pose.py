@@ -48,6 +48,11 @@ class CoarseConfig:
     quick_steps: int = 4  # its iterations
     refine_best: int = 3  # best quick refinements refined in full
     same_px: float = 2.0  # ... unless their model points lie this close (median) to a better one's
+    # A fit with this share of its model points within on_edge_px of their features ends
+    # the search at the prior's own scale (on 39 views of the presets: right fits there
+    # 0.64-0.91, wrong ones at most 0.65).
+    confident_share: float = 0.72
+    on_edge_px: float = 1.5
     # A pose this far from the prior (in sigmas, squared) pays this much (px) on its mean
     # distance: a model shrunk into the clutter of clouds reflected in the mirrors fits as
     # well as the true one (et150-hard view 9: 3.8 px, 5.5 sigmas off, the truth 4.1 px).
@@ -427,16 +432,72 @@ def _starts(prior: Rigid3, model: _Model, config: CoarseConfig) -> list[Rigid3]:
 
 
 def _apart_px(camera: Camera, a: Rigid3, b: Rigid3, model: _Model) -> float:
-    """Give the median distance (px) between the model points drawn from ``a`` and ``b``."""
+    """Give the median distance (px) between the model points drawn from ``a`` and ``b``,
+    over those ``a`` puts in the picture (infinite when there are none)."""
     uv_a = _project(camera, a, model.points_m)
     uv_b = _project(camera, b, model.points_m)
-    return float(np.median(np.linalg.norm(uv_a - uv_b, axis=1)))
+    shown = _inside(uv_a, camera.width, camera.height)
+    if not shown.any():
+        return float("inf")
+    return float(np.median(np.linalg.norm(uv_a[shown] - uv_b[shown], axis=1)))
 
 
 def _prior_cost(pose: Rigid3, prior: Rigid3, config: CoarseConfig) -> float:
     """Give what ``pose`` pays (px) for its camera centre's distance from the prior's."""
     off = np.linalg.norm(pose.centre() - prior.centre()) / config.prior_sigma_m
     return config.prior_weight_px * float(off) ** 2
+
+
+@dataclass
+class _Search:
+    """The pictures, models and cameras of one coarse search, and its refined poses."""
+
+    prior: Rigid3
+    config: CoarseConfig
+    model: _Model
+    quick_model: _Model
+    cam_r: Camera  # of the reduced image
+    dmap: _DistanceMap  # ... its maps
+    cam_h: Camera  # of the translation search's picture
+    half: np.ndarray  # ... its maps, (2, h, w)
+    scale: float  # its pixels per reduced pixel
+    refined: list[tuple[Rigid3, Rigid3, float]]  # start, refined pose, cost (px)
+
+    def quick(self, starts: list[Rigid3]) -> list[tuple[float, Rigid3]]:
+        """Give every translation reading of ``starts`` refined quickly on the search's
+        picture, with its cost (reduced px, with the prior's term)."""
+        cap = self.config.wide_cap_px * self.scale
+        out = []
+        for start in starts:
+            readings, _ = _shift_search(self.cam_h, start, self.model, self.half, cap)
+            for reading in readings:
+                pose, cost = _refine(
+                    self.cam_h, reading, self.quick_model, _DistanceMap(self.half), cap,
+                    self.config.quick_steps,
+                )  # fmt: skip
+                out.append((cost / self.scale + _prior_cost(pose, self.prior, self.config), pose))
+        return out
+
+    def refine(self, start: Rigid3) -> tuple[Rigid3, float] | None:
+        """Give ``start`` refined on the reduced image with its cost (px); None when a
+        start already refined lies in the same basin."""
+        if any(
+            _apart_px(self.cam_r, start, seen, self.model) < self.config.same_px
+            for seen, _, _ in self.refined
+        ):
+            return None
+        pose, cost = _refine(self.cam_r, start, self.model, self.dmap, self.config.cap_px)
+        self.refined.append((start, pose, cost))
+        return pose, cost
+
+    def share(self, pose: Rigid3) -> float:
+        """Give the share of the model points in the picture that lie on their features."""
+        uv = _project(self.cam_r, pose, self.model.points_m)
+        inside = _inside(uv, *self.dmap.size)
+        if not inside.any():
+            return 0.0
+        dist = self.dmap.sample(uv[inside], self.model.along[inside], self.config.cap_px)
+        return float(np.mean(dist[:, 0] < self.config.on_edge_px))
 
 
 def coarse_pose(
@@ -463,38 +524,36 @@ def coarse_pose(
     # axis's direction in the picture by about as much, well inside the tolerance.
     vanishing = cam_r.matrix() @ prior.rotation[:, 1]
     dist = edge_distance_map(reduced, config.wide_cap_px, vanishing, config.along_tol_deg)
-    model = _Model.of(design, config.points_per_edge)
     # The translation search, and a quick refinement of each of its readings, run on a
     # picture about 250 px long (at most half the reduced one): several times cheaper, and
     # the wide cap gives it a basin a rotated or rescaled model still falls into.
     sf = min(0.5, config.search_px / max(reduced.shape))
     half = np.stack([cv2.resize(d, None, fx=sf, fy=sf, interpolation=cv2.INTER_AREA) for d in dist])
-    half *= sf
-    cam_h = camera.scaled(factor * sf)
-    cap_h = config.wide_cap_px * sf
-    half_map = _DistanceMap(half)
-    quick_model = _Model.of(design, config.quick_points_per_edge)
-    quick = []
-    for start in _starts(prior, model, config):
-        readings, _ = _shift_search(cam_h, start, model, half, cap_h)
-        for reading in readings:
-            pose, cost = _refine(cam_h, reading, quick_model, half_map, cap_h, config.quick_steps)
-            quick.append((cost / sf + _prior_cost(pose, prior, config), pose))
-    quick.sort(key=lambda r: r[0])
-    dmap = _DistanceMap(dist)
-    best: tuple[float, Rigid3, float] | None = None
-    refined: list[Rigid3] = []
+    search = _Search(
+        prior, config, _Model.of(design, config.points_per_edge),
+        _Model.of(design, config.quick_points_per_edge), cam_r, _DistanceMap(dist),
+        camera.scaled(factor * sf), half * sf, sf, [],
+    )  # fmt: skip
+    starts = _starts(prior, search.model, config)
+    # The prior's own scale first (every turn): when its best fit lies on the image's
+    # edges, the rest of the search is not needed (most views of a good prior).
+    first = len(config.roll_deg)
+    quick = sorted(search.quick(starts[:first]), key=lambda r: r[0])
+    if quick:
+        refined = search.refine(quick[0][1])
+        if refined is not None and search.share(refined[0]) >= config.confident_share:
+            return CoarsePose(refined[0], refined[1], "")
+    quick = sorted(quick + search.quick(starts[first:]), key=lambda r: r[0])
     for _, start in quick[: config.refine_best]:
-        # Readings that the quick refinement brought into one basin are refined once.
-        if any(_apart_px(cam_r, start, seen, model) < config.same_px for seen in refined):
-            continue
-        refined.append(start)
-        pose, cost = _refine(cam_r, start, model, dmap, config.cap_px)
-        total = cost + _prior_cost(pose, prior, config)
-        if np.isfinite(cost) and (best is None or total < best[0]):
-            best = (total, pose, cost)
-    if best is None:
+        search.refine(start)
+    scored = [
+        (cost + _prior_cost(pose, prior, config), pose, cost)
+        for _, pose, cost in search.refined
+        if np.isfinite(cost)
+    ]
+    if not scored:
         return CoarsePose(None, float("inf"), "no start for the coarse search")
+    _, pose, cost = min(scored, key=lambda r: r[0])
     # The grid repeats along the trough: which column offset is right is decided later,
     # from sub-pixel corners (recon.column_check), not from this coarse edge match.
-    return CoarsePose(best[1], best[2], "")
+    return CoarsePose(pose, cost, "")
