@@ -274,9 +274,12 @@ def _hough(edges: np.ndarray, config: HoughGridConfig) -> np.ndarray:
 def _families(lines: np.ndarray, config: HoughGridConfig) -> tuple[np.ndarray, np.ndarray] | str:
     """Split lines (n, 2) into the two directions of the grid, or say why not.
 
-    Directions are clustered on the doubled angle (a line at theta and theta + pi is the
-    same), so the grid may be turned any way in the picture; k-means with two centres
-    takes the spread perspective gives a family (its lines meet at a vanishing point).
+    Directions are binned by degree modulo 180 (a line at theta and theta + pi is the
+    same), so the grid may be turned any way in the picture; the histogram is smoothed
+    over a few degrees, as perspective spreads a family (its lines meet at a vanishing
+    point). The first direction is the strongest peak, the second the strongest at least
+    ``min_family_angle_deg`` from it: a crowd of shadow or receiver lines in one direction
+    cannot split it in two, as a two-centre k-means did (et150-hard: families 9 deg apart).
 
     Returns
     -------
@@ -285,16 +288,18 @@ def _families(lines: np.ndarray, config: HoughGridConfig) -> tuple[np.ndarray, n
     """
     if len(lines) < 2 * config.min_lines:
         return f"{len(lines)} straight lines found (a grid needs {2 * config.min_lines})"
-    doubled = np.stack([np.cos(2 * lines[:, 1]), np.sin(2 * lines[:, 1])], 1).astype(np.float32)
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
-    _, label, centres = cv2.kmeans(doubled, 2, None, criteria, 5, cv2.KMEANS_PP_CENTERS)
-    label = label.reshape(-1)
-    centre_rad = 0.5 * np.arctan2(centres[:, 1], centres[:, 0])  # normal angle, (-pi/2, pi/2]
-    between = np.rad2deg(abs(_wrap_half(centre_rad[0] - centre_rad[1])))
-    if between < config.min_family_angle_deg:
-        return f"line directions {between:.0f} deg apart: no crossing grid"
-    off = np.abs(_wrap_half(lines[:, 1] - centre_rad[label]))
-    keep = off <= np.deg2rad(config.max_family_spread_deg)
+    degrees = np.round(np.rad2deg(lines[:, 1]) % 180.0).astype(int) % 180
+    hist = np.bincount(degrees, minlength=180).astype(float)
+    smooth = sum(np.roll(hist, k) for k in range(-3, 4))
+    first = int(np.argmax(smooth))
+    apart = np.abs((np.arange(180) - first + 90) % 180 - 90)
+    second = int(np.argmax(np.where(apart >= config.min_family_angle_deg, smooth, -1.0)))
+    if apart[second] < config.min_family_angle_deg or smooth[second] <= 0:
+        return "one line direction only: no crossing grid"
+    centre_rad = np.deg2rad([first, second])
+    off = np.abs(_wrap_half(lines[:, 1][:, None] - centre_rad[None, :]))
+    label = np.argmin(off, axis=1)
+    keep = off[np.arange(len(lines)), label] <= np.deg2rad(config.max_family_spread_deg)
     # Family 0 runs nearer the u axis: its normal is nearer the v axis (theta near pi/2).
     order = np.argsort(-np.abs(np.sin(centre_rad)))
     out = tuple(np.flatnonzero(keep & (label == k)) for k in order)
