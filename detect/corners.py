@@ -139,10 +139,20 @@ def measure_edges(
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
             lin = _strip_mean(sample_linear, image, centres[narrow], normals[narrow], sf, lut)
-            fit = fit_edge_models(
-                lin, sf, res.offset_px, res.offset_px + gaps[narrow], None, fit_config
-            )
+            # A gap lit between its two facets' levels (a staircase: sunlit ground or the
+            # frame below) has no dark line, and its deficit centroid is lost; the fit
+            # then starts from the prediction, which is good to a fraction of a pixel by
+            # the last pass.
+            start = np.where(res.valid, res.offset_px, 0.0)
+            g = gaps[narrow]
+            fit = fit_edge_models(lin, sf, start, start + g, None, fit_config)
             offset[narrow] = np.where(fit.ok, fit.edge_px, res.offset_px)
+            rescued = ~res.valid & fit.ok & (np.abs(fit.edge_px) <= search_px)
+            valid[narrow] |= rescued
+            # Its contrast is that of the facet's own edge: facet against gap, encoded.
+            encoded = 255.0 * np.clip(fit.levels[:, :2], 0.0, None) ** (1.0 / fit_config.gamma)
+            step_contrast = np.abs(encoded[:, 0] - encoded[:, 1])
+            contrast[narrow] = np.where(rescued, step_contrast, contrast[narrow])
     step = ~narrow
     if step.any():
         s = np.arange(-reach, reach + 1e-9, config.step_px)

@@ -56,6 +56,8 @@ class EdgeFit:
     rms : (M,) ndarray
         RMS residual in linear intensity.
     ok : (M,) bool ndarray
+    levels : (M, P) ndarray
+        Fitted linear levels: this facet, beyond (a step), or this facet, gap, next facet.
     """
 
     edge_px: np.ndarray
@@ -63,6 +65,7 @@ class EdgeFit:
     sigma_px: np.ndarray
     rms: np.ndarray
     ok: np.ndarray
+    levels: np.ndarray | None = None
 
 
 def linear_lut(gamma: float) -> np.ndarray:
@@ -184,7 +187,7 @@ def fit_edge_models(
         theta += np.clip(delta, -0.5, 0.5)
         if two:
             theta[:, 1] = np.maximum(theta[:, 1], 0.1)
-    r, _ = _residual(y, w, s, theta, two)
+    r, levels = _residual(y, w, s, theta, two)
     n = np.maximum(w.sum(axis=1), 1.0)
     rms = np.sqrt((r**2).sum(axis=1) / n)
     sigma = np.exp(theta[:, -1])
@@ -196,4 +199,4 @@ def fit_edge_models(
         & (w.sum(axis=1) >= 8)
     )
     far = theta[:, 0] + theta[:, 1] if two else np.full(m, np.nan)
-    return EdgeFit(theta[:, 0], far, sigma, rms, ok)
+    return EdgeFit(theta[:, 0], far, sigma, rms, ok, levels)
