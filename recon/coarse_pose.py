@@ -38,16 +38,15 @@ class CoarseConfig:
     along_tol_deg: float = 30.0  # an image feature this close to the axis runs along it
     prior_sigma_m: float = 3.0  # what the prior's position is trusted to, per axis
     # Starts moved along the optical axis cover the prior's depth error to this many
-    # sigmas, in steps of this scale of the picture (the refinement's basin is about
-    # +-10 % in scale).
+    # sigmas, in steps of this scale of the picture (steps of 1.25 lost et150-hard view 12).
     depth_sigmas: float = 2.0
     scale_step: float = 1.15
     roll_deg: tuple[float, ...] = (-4.5, -1.5, 1.5, 4.5)  # starts turned about the optical axis
     search_px: int = 250  # long side of the picture the translation search runs on
     quick_points_per_edge: int = 3  # model of the quick refinement on that picture
     quick_steps: int = 4  # its iterations
-    refine_best: int = 3  # best quick refinements refined in full
-    same_px: float = 2.0  # ... unless their model points lie this close (median) to a better one's
+    refine_best: int = 3  # best quick refinements refined in full on the reduced image
+    same_px: float = 2.0  # ... once per basin: starts this close (median px) share one
     # A fit with this share of its model points within on_edge_px of their features ends
     # the search at the prior's own scale (on 39 views of the presets: right fits there
     # 0.64-0.91, wrong ones at most 0.65).
@@ -354,8 +353,9 @@ def _shift_search(
     camera: Camera, pose: Rigid3, model: _Model, dist: np.ndarray, cap: float,
     min_inside: float = 0.3, max_shift: float = 0.5,
 ) -> tuple[list[Rigid3], float]:  # fmt: skip
-    """Give ``pose`` turned, and moved, so that its edge model best matches in image
-    translation, with the match's cost.
+    """Give ``pose`` turned, and moved, so that its edge model best matches the maps
+    ``dist`` (2, h, w; along-axis features, others) in image translation, with the
+    match's cost.
 
     The best image shift is read two ways: the camera turned (a gimbal error) and the
     camera moved parallel to the image at the model's median depth (a GNSS error);
@@ -459,7 +459,7 @@ class _Search:
     cam_r: Camera  # of the reduced image
     dmap: _DistanceMap  # ... its maps
     cam_h: Camera  # of the translation search's picture
-    half: np.ndarray  # ... its maps, (2, h, w)
+    half: _DistanceMap  # ... its maps
     scale: float  # its pixels per reduced pixel
     refined: list[tuple[Rigid3, Rigid3, float]]  # start, refined pose, cost (px)
 
@@ -469,12 +469,11 @@ class _Search:
         cap = self.config.wide_cap_px * self.scale
         out = []
         for start in starts:
-            readings, _ = _shift_search(self.cam_h, start, self.model, self.half, cap)
+            readings, _ = _shift_search(self.cam_h, start, self.model, self.half.maps, cap)
             for reading in readings:
                 pose, cost = _refine(
-                    self.cam_h, reading, self.quick_model, _DistanceMap(self.half), cap,
-                    self.config.quick_steps,
-                )  # fmt: skip
+                    self.cam_h, reading, self.quick_model, self.half, cap, self.config.quick_steps
+                )
                 out.append((cost / self.scale + _prior_cost(pose, self.prior, self.config), pose))
         return out
 
@@ -532,7 +531,7 @@ def coarse_pose(
     search = _Search(
         prior, config, _Model.of(design, config.points_per_edge),
         _Model.of(design, config.quick_points_per_edge), cam_r, _DistanceMap(dist),
-        camera.scaled(factor * sf), half * sf, sf, [],
+        camera.scaled(factor * sf), _DistanceMap(half * sf), sf, [],
     )  # fmt: skip
     starts = _starts(prior, search.model, config)
     # The prior's own scale first (every turn): when its best fit lies on the image's

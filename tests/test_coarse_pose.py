@@ -9,7 +9,16 @@ import pytest
 
 from detect.preprocess import edge_distance_map, grey_from_bytes
 from recon.camera import Camera
-from recon.coarse_pose import _DistanceMap, _Model, _refine, _residual_jacobian, coarse_pose
+from recon.coarse_pose import (
+    CoarseConfig,
+    _apart_px,
+    _DistanceMap,
+    _Model,
+    _refine,
+    _residual_jacobian,
+    _starts,
+    coarse_pose,
+)
 from recon.column_check import column_pitch_m, shifted
 from recon.transforms import Rigid3
 from scenes.config import scene_from_dict
@@ -130,3 +139,42 @@ def test_features_are_split_by_their_direction_against_the_axis():
     assert along_px[100, 60] == 0.0 and along_px[40, 150] >= 15.0
     assert across_px[40, 150] == 0.0 and across_px[100, 60] >= 15.0
     assert along_px.max() <= 20.0
+
+
+@pytest.mark.parametrize("sigma_m", [0.1, 0.4])
+def test_starts_cover_the_prior_depth_error_in_scale_steps(sigma_m):
+    scene = _scene()
+    prior = scene.prior_cam_from_world[0]
+    model = _Model.of(scene.design, 4)
+    config = CoarseConfig(prior_sigma_m=sigma_m)
+    depth = float(np.median(prior.apply(model.points_m)[:, 2]))
+    starts = _starts(prior, model, config)
+    scales = np.array([depth / np.median(s.apply(model.points_m)[:, 2]) for s in starts])
+    steps = np.log(scales) / np.log(config.scale_step)
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)
+    # The prior's own scale first, in every turn; each scale in every turn.
+    n_turns = len(config.roll_deg)
+    np.testing.assert_allclose(scales[:n_turns], 1.0)
+    assert len(starts) == n_turns * len(np.unique(np.round(steps)))
+    # Out to the camera moved 2 sigmas back and in, to within half a step, no further.
+    reach = config.depth_sigmas * sigma_m
+    half_step = np.sqrt(config.scale_step)
+    for scale, bound in (
+        (scales.min(), depth / (depth + reach)),
+        (scales.max(), depth / (depth - reach)),
+    ):
+        assert bound / half_step <= scale <= bound * half_step
+
+
+def test_basins_compare_only_the_points_in_the_picture():
+    scene = _scene()
+    camera = scene.camera.scaled(0.5)
+    truth = scene.cam_from_world[0]
+    model = _Model.of(scene.design, 8)
+    assert _apart_px(camera, truth, truth, model) == 0.0
+    # Turned by 1 mrad about the camera's y axis: about fx / 1000 px apart in the picture.
+    turned = Rigid3.from_rotvec(np.array([0.0, 1e-3, 0.0]), np.zeros(3)) * truth
+    assert 0.8 * camera.fx / 1000 < _apart_px(camera, truth, turned, model) < 1.2 * camera.fx / 1000
+    # A pose that shows none of the model has nothing to compare.
+    away = Rigid3(np.eye(3), np.array([0.0, 0.0, -100.0])) * truth
+    assert _apart_px(camera, away, truth, model) == float("inf")
