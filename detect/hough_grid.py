@@ -95,6 +95,9 @@ class HoughGrid:
         Per line, the quadratic (b2, b1, b0) of the curve's offset along the normal from
         the line, in px, as a function of the distance t (px) along the line from its foot
         point ``rho (cos theta, sin theta)``: the gaps across the trough are arcs.
+    lines_px : (h, w) uint8 ndarray or None
+        The picture of gap centre lines and outline (undistorted) the lattice was found
+        in: 255 on lines.
     """
 
     lines: tuple[np.ndarray, np.ndarray]
@@ -103,6 +106,7 @@ class HoughGrid:
     lattice_ij: np.ndarray
     message: str = ""
     bends: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 3)), np.zeros((0, 3)))
+    lines_px: np.ndarray | None = None
 
     @property
     def found(self) -> bool:
@@ -692,7 +696,7 @@ def find_grids(
         lines, bends, uv_und, ij = found
         log.debug("hough grid: %d x %d lines, %d crossings", *map(len, lines), len(ij))
         uv = _distort(uv_und, camera_matrix, dist_coeffs)
-        out.append(HoughGrid(lines, uv, uv_und, ij, bends=bends))
+        out.append(HoughGrid(lines, uv, uv_und, ij, bends=bends, lines_px=lines_px))
     return out
 
 

@@ -64,6 +64,7 @@ class NoPriorConfig:
     refits: int = 3  # reassociate-and-refit rounds per labelling
     max_dropped: int = 2  # image lines per family a labelling may leave out (beyond surplus)
     refine_best: int = 60  # labellings, best fitting their own crossings, scored in full
+    min_edge_share: float = 0.6  # of the gap lines the pose shows, on lines of the picture
 
     @classmethod
     def from_dict(cls, data: dict) -> NoPriorConfig:
@@ -107,6 +108,9 @@ class NoPriorPose:
         Their measured raw pixels, full resolution.
     grid : HoughGrid
         The lattice found (reduced pixels).
+    edge_share : float
+        Of the design's gap lines the pose puts in the picture, the share on its lines
+        (see :func:`edge_share`).
     """
 
     pose: Rigid3 | None
@@ -117,6 +121,7 @@ class NoPriorPose:
     points_world: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     uv_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     grid: HoughGrid | None = None
+    edge_share: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -144,6 +149,16 @@ class DesignLattice:
         """Give the crossings (N, 3) of lines ``ix`` (N,) and ``iy`` (N,): the midpoint of
         the facet corners about each."""
         return np.stack([self.x_m[ix], self.y_m[iy], self.z_m[ix]], axis=1)
+
+    def line_points(self, design: TroughDesign, per_line: int = 48) -> np.ndarray:
+        """Give points along every gap line over the collector, shape (M, 3): the lines
+        along the trough straight, those across it on the parabola."""
+        y = np.linspace(design.y_edges_m[0, 0], design.y_edges_m[-1, 1], per_line)
+        x = np.linspace(design.x_edges_m[0, 0], design.x_edges_m[-1, 1], per_line)
+        along = [np.stack([np.full_like(y, xm), y, np.full_like(y, zm)], 1)
+                 for xm, zm in zip(self.x_m, self.z_m, strict=True)]  # fmt: skip
+        across = [np.stack([x, np.full_like(x, ym), design.surface_z(x)], 1) for ym in self.y_m]
+        return np.concatenate(along + across)
 
     def all_points(self) -> tuple[np.ndarray, np.ndarray]:
         """Give every crossing (Bx By, 3) and its line indices (Bx By, 2)."""
@@ -530,9 +545,41 @@ def pose_without_prior(
     points = lattice.points(best.design_ij[:, 0], best.design_ij[:, 1])
     uv_full = (grid.uv_px[best.obs] + 0.5) / grey.factor - 0.5
     pose, rms = _refine_full(camera, points, uv_full, best.pose)
+    share = edge_share(grid, camera_r, design, lattice, best.pose)
+    if share < config.min_edge_share:
+        return NoPriorPose(
+            None,
+            f"the best labelling ({len(best.obs)} of {len(grid)} gap crossings) puts only "
+            f"{share:.0%} of the gap lines on lines of the picture",
+            grid=grid,
+            edge_share=share,
+        )
     message = _message(len(best.obs), len(grid), rms, shifted, half_turn, best)
     log.debug("no prior: %s", message)
-    return NoPriorPose(pose, message, shifted, half_turn, rms, points, uv_full, grid)
+    return NoPriorPose(pose, message, shifted, half_turn, rms, points, uv_full, grid, share)
+
+
+def edge_share(
+    grid: HoughGrid, camera_r: Camera, design: TroughDesign, lattice: DesignLattice,
+    pose: Rigid3,
+) -> float:  # fmt: skip
+    """Give the share of the design's gap lines in the picture that ``pose`` puts within
+    2 px of the grid's lines picture (reduced camera ``camera_r``; 0 when none is in it).
+
+    A wrong labelling can fit the crossings it chose (a pose has six unknowns), but its
+    gap lines then run where the picture has none.
+    """
+    if grid.lines_px is None:
+        return 0.0
+    pinhole = camera_r.without_distortion()
+    points_cam = pose.apply(lattice.line_points(design))
+    uv = pinhole.project(points_cam[pinhole.in_field_of_view(points_cam)])
+    uv = uv[pinhole.in_image(uv, 1.0)]
+    if len(uv) == 0:
+        return 0.0
+    dist = cv2.distanceTransform(255 - grid.lines_px, cv2.DIST_L2, 3)
+    u, v = np.round(uv).astype(int).T
+    return float(np.mean(dist[v, u] <= 2.0))
 
 
 def _message(n: int, found: int, rms_px: float, shifted: bool, half_turn: bool, fit: _Fit) -> str:
