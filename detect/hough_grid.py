@@ -20,7 +20,7 @@ whose lines cross most often.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import cv2
 import numpy as np
@@ -106,7 +106,7 @@ class HoughGrid:
     lattice_ij: np.ndarray
     message: str = ""
     bends: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 3)), np.zeros((0, 3)))
-    lines_px: np.ndarray | None = None
+    lines_px: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def found(self) -> bool:
