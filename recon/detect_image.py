@@ -6,9 +6,11 @@ Pipeline (reference study, with the prediction method as the main path):
    (recon.coarse_pose); from corners a person clicked (recon.clicks, the study's first
    method); or, with neither, from the Hough lattice of the gaps labelled against the
    design (recon.no_prior, the study's second method);
-2. predict every corner with lens distortion, measure each from its facet's two edges at
-   full resolution, refit the pose (robust PnP from the current one), in windows of
-   30, 6 and 2.5 px; only the last pass fits edge models (detect.edge_fit);
+2. predict every corner with lens distortion; read each from its facet's contour in a
+   region of interest sized from the facet (detect.quadrants, the study's corner
+   finding, to a pixel or two) and refit the pose (robust PnP from the current one);
+   then measure each corner from its facet's two edges at full resolution and refit, in
+   windows of 8 and 2.5 px; only the last pass fits edge models (detect.edge_fit);
 3. with a drone prior, the column offset: the grid relabelled by whole columns, each
    labelling scored by the facet edges it explains (recon.column_check); ambiguous images
    are dropped;
@@ -31,12 +33,13 @@ from detect.confidence import ConfidenceConfig, corner_confidence
 from detect.corners import CornerConfig, CornerMeasurements, refine_corners
 from detect.observations import Observations
 from detect.preprocess import GreyImage, grey_from_array, noise_sigma, read_grey
+from detect.quadrants import ContourConfig
 from recon.camera import Camera
 from recon.clicks import CLICK_METHOD, pose_from_clicks
 from recon.coarse_pose import CoarseConfig, coarse_pose
 from recon.column_check import ColumnConfig, column_pitch_m, column_verdict, shifted
 from recon.design import TroughDesign
-from recon.measure_pass import measure_pass, quick
+from recon.measure_pass import contour_pass, measure_pass, quick
 from recon.no_prior import NoPriorConfig, pose_without_prior
 from recon.predict import PredictConfig, Prediction, predict
 from recon.transforms import Rigid3
@@ -52,7 +55,7 @@ class DetectConfig:
     coarse: CoarseConfig = field(default_factory=CoarseConfig)
     corners: CornerConfig = field(default_factory=CornerConfig)
     confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
-    search_px: tuple[float, ...] = (30.0, 6.0, 2.5)  # window of each measuring pass
+    search_px: tuple[float, ...] = (8.0, 2.5)  # window of each measuring pass
     huber_px: float = 0.7  # PnP residuals beyond weigh less (shadowed, misread corners)
     max_pnp_rms_px: float = 1.2  # a worse fit means the grid ids are not trusted
     min_found_share: float = 0.3  # of predicted corners (many may be hidden by the receiver)
@@ -66,6 +69,9 @@ class DetectConfig:
     second_look_px: float = 1.0
     second_look_agree_px: float = 0.35
     no_prior: NoPriorConfig = field(default_factory=NoPriorConfig)
+    contour_pass: bool = True  # a first pass reading corners from contours (the study's)
+    contours: ContourConfig = field(default_factory=ContourConfig)
+    contour_huber_px: float = 2.0  # its corners are good to about a pixel
 
     @classmethod
     def from_dict(cls, data: dict) -> DetectConfig:
@@ -124,6 +130,15 @@ def _fine(
     config: DetectConfig,
 ) -> tuple[Rigid3, Prediction, CornerMeasurements] | str:  # fmt: skip
     """Give the pose and corners after the measuring passes, or why there are none."""
+    if config.contour_pass:
+        # The study's corner finding first: from contours in regions sized from the
+        # facets, to the pixel, tolerant of a start tens of pixels off.
+        result = contour_pass(
+            grey.full, camera, design, pose, config.predict, config.contours,
+            config.contour_huber_px,
+        )  # fmt: skip
+        if result.pose is not None:
+            pose = result.pose
     result = None
     for i, search in enumerate(config.search_px):
         # Only the last pass, whose corners are reported, fits edge models (costly).

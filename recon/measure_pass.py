@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from detect.corners import CornerConfig, CornerMeasurements, refine_corners
+from detect.quadrants import ContourConfig, contour_corners
 from recon.camera import Camera
 from recon.design import TroughDesign
 from recon.predict import PredictConfig, Prediction, predict
@@ -40,6 +41,38 @@ class Pass:
     pred: Prediction
     meas: CornerMeasurements
     residual_px: np.ndarray
+
+
+def contour_pass(
+    image: np.ndarray, camera: Camera, design: TroughDesign, pose: Rigid3,
+    predict_config: PredictConfig, contour_config: ContourConfig, huber_px: float,
+) -> Pass:  # fmt: skip
+    """Give the corners predicted from ``pose`` read from their facets' contours in regions
+    of interest sized from the facets in the picture (the study's corner finding), and the
+    pose refitted to them. Only ``uv_px`` and ``found`` of its measurements are set."""
+    pred = predict(camera, design, pose, predict_config)
+    q = pred.query
+    # Into the facet: the sum of the two edges' directions away from the corner.
+    along = q.edge_uv_px[:, :, -1, :] - q.edge_uv_px[:, :, 0, :]
+    along /= np.maximum(np.linalg.norm(along, axis=-1, keepdims=True), 1e-9)
+    into = along.sum(axis=1)
+    into /= np.maximum(np.linalg.norm(into, axis=-1, keepdims=True), 1e-9)
+    half = q.edge_t_px[:, :, -1].min(axis=1)  # the farthest profile: a share of the facet
+    uv, found = contour_corners(image, q.uv_px, into, half, contour_config)
+    n = len(pred)
+    nan = np.full(n, np.nan)
+    meas = CornerMeasurements(
+        uv, found, np.where(found, 1.0, np.inf), nan, nan, nan,
+        np.linalg.norm(uv - q.uv_px, axis=1), np.zeros((n, 2)),
+    )  # fmt: skip
+    residual = np.full(n, np.inf)
+    idx = np.flatnonzero(found)
+    if len(idx) < MIN_PNP_POINTS:
+        return Pass(None, pred, meas, residual)
+    new_pose, residual[idx] = robust_pnp(
+        camera, pred.points_world[idx], uv[idx], pose, huber_px=huber_px
+    )
+    return Pass(new_pose, pred, meas, residual)
 
 
 def quick(corners: CornerConfig) -> CornerConfig:

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 from scipy.special import erf
 
 from detect.confidence import corner_confidence
 from detect.corners import CornerMeasurements
 from detect.edge_fit import EdgeFitConfig, fit_edge_models
+from detect.quadrants import contour_corners
 from recon.camera import Camera
 from recon.coarse_pose import _box_count
 from recon.detect_image import _put
@@ -116,3 +118,51 @@ def test_second_look_puts_only_the_rows_asked():
     np.testing.assert_array_equal(out.found, [False, True, False])
     np.testing.assert_array_equal(out.sigma_px, [0.0, 7.0, 0.0])
     np.testing.assert_array_equal(out.edge_support[:, 1], [0.0, 7.0, 0.0])
+
+
+def _facets_image(angle_deg: float, noise: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Give a 200 x 200 image of four bright facets about a gap crossing at (100.3, 99.6),
+    turned by ``angle_deg``, 4 px gaps, and the true corner of the lower-right facet."""
+    scale = 16  # drawn 16 times larger, then area-averaged: edges sampled, not aliased
+    big = np.full((200 * scale, 200 * scale), 60, np.uint8)
+    c, s = np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))
+    rot = np.array([[c, -s], [s, c]])
+    centre = np.array([100.3, 99.6])
+    corners = {}
+    for qx in (-1, 1):
+        for qy in (-1, 1):
+            near = np.array([qx * 2.0, qy * 2.0])  # half the gap from the crossing
+            far = np.array([qx * 80.0, qy * 80.0])
+            quad = np.array([near, [far[0], near[1]], far, [near[0], far[1]]])
+            pts = quad @ rot.T + centre
+            corners[(qx, qy)] = pts[0]
+            poly = np.round((pts + 0.5) * scale - 0.5).astype(np.int32)
+            cv2.fillPoly(big, [poly], 200)
+    image = cv2.resize(big, (200, 200), interpolation=cv2.INTER_AREA).astype(float)
+    image += np.random.default_rng(seed).normal(0.0, noise, image.shape)
+    return np.clip(image, 0, 255).astype(np.uint8), corners[(1, 1)]
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 30.0, 117.0])
+def test_contour_corner_of_the_facet_in_its_quadrant(angle_deg):
+    image, true_uv = _facets_image(angle_deg, 0.0)
+    c, s = np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))
+    into = np.array([[c - s, s + c]]) / np.sqrt(2.0)  # the lower-right facet's bisector
+    start = true_uv + np.array([6.0, -5.0])  # a pose some pixels off
+    uv, found = contour_corners(image, start[None], into, np.array([40.0]))
+    assert found[0]
+    # Contours run through boundary pixel centres (up to 0.7 px inside the edges) and the
+    # opening clips the corner pixel: a pixel-level corner, 1.5-1.7 px off here.
+    assert np.linalg.norm(uv[0] - true_uv) < 2.0
+    noisy, _ = _facets_image(angle_deg, 12.0)
+    uv_noisy, found = contour_corners(noisy, start[None], into, np.array([40.0]))
+    assert found[0] and 0.3 < np.linalg.norm(uv_noisy[0] - true_uv) < 3.0
+
+
+def test_contour_corner_not_found_off_the_facet():
+    # A region that holds no facet corner (plain mirror): the blob runs out of it.
+    image, true_uv = _facets_image(0.0, 0.0)
+    into = np.array([[1.0, 1.0]]) / np.sqrt(2.0)
+    uv, found = contour_corners(image, (true_uv + 40.0)[None], into, np.array([15.0]))
+    assert not found[0]
+    np.testing.assert_array_equal(uv[0], true_uv + 40.0)
