@@ -44,7 +44,7 @@ class CoarseConfig:
     roll_deg: tuple[float, ...] = (-4.5, -1.5, 1.5, 4.5)  # starts turned about the optical axis
     search_px: int = 250  # long side of the picture the translation search runs on
     quick_points_per_edge: int = 3  # model of the quick refinement on that picture
-    quick_steps: int = 4  # its iterations
+    quick_steps: int = 6  # its iterations
     refine_best: int = 3  # best quick refinements refined in full on the reduced image
     same_px: float = 2.0  # ... once per basin: starts this close (median px) share one
     # A fit with this share of its model points within on_edge_px of their features ends
@@ -53,8 +53,8 @@ class CoarseConfig:
     confident_share: float = 0.72
     on_edge_px: float = 1.5
     # A pose this far from the prior (in sigmas, squared) pays this much (px) on its mean
-    # distance: a model shrunk into the clutter of clouds reflected in the mirrors fits as
-    # well as the true one (et150-hard view 9: 3.8 px, 5.5 sigmas off, the truth 4.1 px).
+    # distance: a model shrunk into the clutter of clouds reflected in the mirrors can fit
+    # as well as the true one (without: et150-hard view 4 lost, 13/16 views against 14/16).
     prior_weight_px: float = 0.1
 
 
@@ -312,7 +312,8 @@ def _refine(
 
 
 def _score(camera: Camera, pose: Rigid3, model: _Model, dmap: _DistanceMap, cap_px: float) -> float:
-    """Give the mean capped distance (px) of the model points inside the picture.
+    """Give the mean capped distance (px) of the model points inside the picture, the
+    along-axis and the other points weighed alike.
 
     Points outside are not scored, as in the translation search, so poses that show
     different parts of a long collector compare fairly.
@@ -321,7 +322,12 @@ def _score(camera: Camera, pose: Rigid3, model: _Model, dmap: _DistanceMap, cap_
     inside = _inside(uv, *dmap.size)
     if inside.sum() < 20:
         return float("inf")
-    return float(np.mean(dmap.sample(uv[inside], model.along[inside], cap_px)[:, 0]))
+    along = model.along[inside]
+    dist = dmap.sample(uv[inside], along, cap_px)[:, 0]
+    # Each kind of edge counts half: clutter along the axis holds the along-axis points
+    # of any pose on the mirror, and they outnumber the others.
+    means = [float(np.mean(dist[mine])) for mine in (along, ~along) if mine.any()]
+    return float(np.mean(means))
 
 
 def _box_count(
