@@ -338,25 +338,28 @@ class _Scorer:
 
 
 def _hypotheses(
-    grid: HoughGrid, lattice: DesignLattice, max_dropped: int
+    grid: HoughGrid, lattice: DesignLattice, max_dropped: int, min_points: int
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Give every labelling of the image crossings the design allows: per labelling the
-    image crossings labelled (N,) and their design line indices (N, 2)."""
+    """Give every labelling of the image crossings the design allows that labels at least
+    ``min_points`` of them: per labelling the image crossings labelled (N,) and their
+    design line indices (N, 2)."""
     n_design = (len(lattice.x_m), len(lattice.y_m))
     labels = {}
     for family, k in itertools.product((0, 1), (0, 1)):
         crossings = np.bincount(grid.lattice_ij[:, family], minlength=len(grid.lines[family]))
-        labels[family, k] = _family_labels(
-            len(grid.lines[family]), n_design[k], crossings, max_dropped
-        )
+        found = _family_labels(len(grid.lines[family]), n_design[k], crossings, max_dropped)
+        # (labellings, crossings): each crossing's design line under each labelling.
+        labels[family, k] = np.array(found).reshape(-1, len(grid.lines[family]))[
+            :, grid.lattice_ij[:, family]
+        ]
     out = []
     for along in (0, 1):  # the image family of the lines along the trough (constant x)
-        across = 1 - along
-        for lx, ly in itertools.product(labels[along, 0], labels[across, 1]):
-            ix = lx[grid.lattice_ij[:, along]]
-            iy = ly[grid.lattice_ij[:, across]]
-            keep = np.flatnonzero((ix >= 0) & (iy >= 0))
-            out.append((keep, np.stack([ix[keep], iy[keep]], axis=1)))
+        ix_all, iy_all = labels[along, 0], labels[1 - along, 1]
+        # How many crossings each pair of labellings labels, all pairs at once.
+        count = (ix_all >= 0).astype(np.float32) @ (iy_all >= 0).astype(np.float32).T
+        for a, b in zip(*np.nonzero(count >= min_points), strict=True):
+            keep = np.flatnonzero((ix_all[a] >= 0) & (iy_all[b] >= 0))
+            out.append((keep, np.stack([ix_all[a, keep], iy_all[b, keep]], axis=1)))
     return out
 
 
@@ -401,7 +404,7 @@ def _candidates(
     xy = scorer.normalised(grid.uv_undistorted_px)
     rough = []
     seen = set()
-    for obs, ij in _hypotheses(grid, lattice, config.max_dropped):
+    for obs, ij in _hypotheses(grid, lattice, config.max_dropped, config.min_points):
         # Labellings that differ only in lines with no crossing label the same crossings.
         key = (obs.tobytes(), ij.tobytes())
         if key in seen:
