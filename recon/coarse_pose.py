@@ -48,8 +48,8 @@ class CoarseConfig:
     refine_best: int = 3  # best quick refinements refined in full on the reduced image
     same_px: float = 2.0  # ... once per basin: starts this close (median px) share one
     # A fit with this share of its model points within on_edge_px of their features ends
-    # the search at the prior's own scale (on 39 views of the presets: right fits there
-    # 0.64-0.91, wrong ones at most 0.65).
+    # the search at the prior's own scale (the best fit there on 39 views of the presets:
+    # 0.47-0.91 when right, at most 0.65 when wrong).
     confident_share: float = 0.72
     on_edge_px: float = 1.5
     # A pose this far from the prior (in sigmas, squared) pays this much (px) on its mean
@@ -60,7 +60,11 @@ class CoarseConfig:
 
 @dataclass(frozen=True)
 class CoarsePose:
-    """Result of the coarse search; ``pose`` is None on failure, with ``message`` saying why."""
+    """Result of the coarse search; ``pose`` is None on failure, with ``message`` saying why.
+
+    ``cost`` is the mean capped distance (reduced px) of the model points in the picture,
+    the along-axis and the other points weighed alike.
+    """
 
     pose: Rigid3 | None
     cost: float
@@ -519,10 +523,22 @@ def coarse_pose(
     ----------
     reduced : (h, w) uint8 ndarray
         The grey image reduced by ``factor``.
+    factor : float
+        Reduced pixels per full-resolution pixel (detect.preprocess.GreyImage.factor).
     camera : Camera
         Of the full-resolution image.
+    design : TroughDesign
+        Whose facet edges are matched.
     prior : Rigid3
         ``cam_from_world`` from the drone.
+    config : CoarseConfig
+
+    Returns
+    -------
+    CoarsePose
+        ``cam_from_world``, possibly a whole number of columns off along the trough, and
+        its cost (mean capped distance of the model points in the picture, reduced px);
+        ``pose`` None with a message when no start shows the model.
     """
     cam_r = camera.scaled(factor)
     # The trough axis's vanishing point from the prior: its few degrees off turn the
