@@ -167,7 +167,8 @@ def facet_masks(
       are lines darker than the mirrors on both sides and often too thin (a centimetre at
       15 m is under a reduced pixel) for the plain threshold to split the facets; black-hat
       keeps exactly such thin dark lines and drops slow brightness changes (reflections,
-      vignetting). They are cut out of the mirror mask.
+      vignetting). Pieces shorter than ``min_piece_px`` are dropped (specks of an edge's
+      pixel staircase, texture); the rest are cut out of the mirror mask.
     - morphological opening: removes specks of bright ground and noise that would give
       short edges; it leaves the gap cuts (they are dark) as they are. A closing is not
       used: it would fill the gaps.
@@ -195,7 +196,7 @@ def facet_masks(
     blackhat = cv2.morphologyEx(smooth, cv2.MORPH_BLACKHAT, kernel)
     # The level is the response's noise over the plain areas that fill most of the
     # picture, not an Otsu split of the response: where a receiver or a shadow edge is in
-    # view, Otsu's level lies above the faint gaps (et150-orbit: 18 against gaps of 5-15).
+    # view, Otsu's level lies above the faint gaps (et150-orbit: 18 against gaps of 1-15).
     median, spread = _robust_spread(blackhat[::4, ::4].astype(np.float32))
     level = max(config.min_blackhat, median + 6.0 * spread)
     gaps = _long_only((blackhat > level).astype(np.uint8) * 255, config.min_piece_px) > 0

@@ -96,8 +96,8 @@ class NoPriorPose:
     message : str
         What was found and how it was labelled, or why nothing was.
     labelled_within_image : bool
-        The column labelling is a convention (lowest column in view = lowest the design
-        allows), not determined by the picture.
+        The column labelling is a convention (of the labellings whole columns apart that
+        fit as well, the one with the lowest columns), not determined by the picture.
     half_turn_by_convention : bool
         The half-turned labelling fits as well; the camera was put on the +x side.
     rms_px : float
@@ -586,6 +586,7 @@ def edge_share(
 
 
 def _message(n: int, found: int, rms_px: float, shifted: bool, half_turn: bool, fit: _Fit) -> str:
+    """Give what a pose was found from and which of its ids are a convention."""
     parts = [f"pose from {n} of {found} gap crossings, RMS {rms_px:.2f} px"]
     low = int(fit.design_ij[:, 1].min())
     if shifted:
