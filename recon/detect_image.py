@@ -60,7 +60,9 @@ class DetectConfig:
     max_pnp_rms_px: float = 1.2  # a worse fit means the grid ids are not trusted
     min_found_share: float = 0.3  # of predicted corners (many may be hidden by the receiver)
     min_corners: int = 8  # agreeing with the pose, to trust it
-    prior_sigma_m: float = 2.0  # what the prior's position is trusted to (column ties)
+    # What the drone's position prior is good to, 1 sigma per axis (consumer GNSS: metres):
+    # the coarse search's reach and the column test's tie-break both take it from here.
+    prior_sigma_m: float = 3.0
     columns: ColumnConfig = field(default_factory=ColumnConfig)
     min_confidence: float = 0.2  # corners below (95 % of them beyond 0.5 px) are not reported
     max_agreement_px: float = 1.5  # farther from the PnP reprojection: reported missing
@@ -237,7 +239,8 @@ def _from_prior(
     config: DetectConfig, name: str,
 ) -> tuple[Rigid3, Prediction, CornerMeasurements] | str:  # fmt: skip
     """Give the measuring passes' result from a drone prior, the column offset tested."""
-    coarse = coarse_pose(grey.reduced, grey.factor, camera, design, prior, config.coarse)
+    coarse_config = replace(config.coarse, prior_sigma_m=config.prior_sigma_m)
+    coarse = coarse_pose(grey.reduced, grey.factor, camera, design, prior, coarse_config)
     if coarse.pose is None:
         return coarse.message
     # A coarse pose a column off leaves a column of predictions on the ground, and a small
