@@ -20,12 +20,13 @@ whose lines cross most often.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from detect.preprocess import noise_sigma
+from detect.settings import settings_from_dict
 
 log = logging.getLogger(__name__)
 
@@ -59,18 +60,14 @@ class HoughGridConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> HoughGridConfig:
-        """Give the config of a TOML table; unknown keys are errors.
+        """Give the config of a TOML table (sub-tables for nested settings).
 
         Raises
         ------
         ValueError
-            A key that is not a field (the message names it).
+            An unknown key (the message names it and the known ones).
         """
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"hough grid config: unknown keys {unknown} (known: {sorted(known)})")
-        return cls(**data)
+        return settings_from_dict(cls, data, "hough grid config")
 
 
 @dataclass(frozen=True)

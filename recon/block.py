@@ -6,10 +6,11 @@ Pure: a camera, tracks, starting poses and known points in; a :class:`BundleResu
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from detect.settings import settings_from_dict
 from recon.bundle import BundleConfig, BundleResult, bundle_adjust, with_covariance
 from recon.camera import Camera
 from recon.tracks import Tracks
@@ -32,16 +33,14 @@ class BlockConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> BlockConfig:
-        """Give the config of a dict (TOML table with optional [triangulation], [bundle])."""
-        unknown = set(data) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ValueError(f"block config: unknown keys {sorted(unknown)}")
-        data = dict(data)
-        if "triangulation" in data:
-            data["triangulation"] = TriangulationConfig.from_dict(data["triangulation"])
-        if "bundle" in data:
-            data["bundle"] = BundleConfig.from_dict(data["bundle"])
-        return cls(**data)
+        """Give the config of a TOML table (sub-tables for nested settings).
+
+        Raises
+        ------
+        ValueError
+            An unknown key (the message names it and the known ones).
+        """
+        return settings_from_dict(cls, data, "block config")
 
 
 def reconstruct_block(

@@ -16,11 +16,12 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import least_squares
 
+from detect.settings import settings_from_dict
 from recon import schur_lm
 from recon.bundle_problem import (
     INTRINSIC_NAMES,
@@ -85,14 +86,14 @@ class BundleConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> BundleConfig:
-        """Give the config of a dict (a TOML table); unknown keys raise ValueError."""
-        unknown = set(data) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ValueError(f"bundle config: unknown keys {sorted(unknown)}")
-        data = dict(data)
-        if "refine_intrinsics" in data:
-            data["refine_intrinsics"] = tuple(data["refine_intrinsics"])
-        return cls(**data)
+        """Give the config of a TOML table (sub-tables for nested settings).
+
+        Raises
+        ------
+        ValueError
+            An unknown key (the message names it and the known ones).
+        """
+        return settings_from_dict(cls, data, "bundle config")
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ Pipeline (reference study, with the prediction method as the main path):
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +34,7 @@ from detect.corners import CornerConfig, CornerMeasurements, refine_corners
 from detect.observations import Observations
 from detect.preprocess import GreyImage, grey_from_array, noise_sigma, read_grey
 from detect.quadrants import ContourConfig
+from detect.settings import settings_from_dict
 from recon.camera import Camera
 from recon.clicks import CLICK_METHOD, pose_from_clicks
 from recon.coarse_pose import CoarseConfig, coarse_pose
@@ -77,21 +78,15 @@ class DetectConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> DetectConfig:
-        """Give the config of a ``[detection]`` table: this class's plain settings
-        (``prior_sigma_m``, ``min_confidence``, ...); unknown keys raise ValueError."""
-        plain = {f.name for f in fields(cls) if f.type in ("float", "int", "tuple[float, ...]")}
-        unknown = set(data) - plain
-        if unknown:
-            raise ValueError(
-                f"detection config: unknown keys {sorted(unknown)} (known: {sorted(plain)})"
-            )
-        data = dict(data)
-        if "search_px" in data:
-            data["search_px"] = tuple(float(v) for v in data["search_px"])
-        for key in data:
-            if key != "search_px" and not isinstance(data[key], int | float):
-                raise ValueError(f"detection config: {key} must be a number")
-        out = cls(**data)
+        """Give the config of a ``[detection]`` table (``prior_sigma_m``, ``min_confidence``,
+        sub-tables for the stages' settings).
+
+        Raises
+        ------
+        ValueError
+            An unknown key, or a threshold out of its range (the message names it).
+        """
+        out = settings_from_dict(cls, data, "detection config")
         if not 0.0 <= out.min_confidence <= 1.0:
             raise ValueError("detection config: min_confidence must be in [0, 1]")
         if out.prior_sigma_m <= 0:

@@ -10,13 +10,14 @@ from __future__ import annotations
 import csv
 import io
 import logging
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
+from detect.settings import settings_from_dict
 from recon.block import BlockConfig, reconstruct_block
 from recon.bundle import BundleResult
 from recon.camera import Camera
@@ -43,14 +44,14 @@ class MarkerConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> MarkerConfig:
-        """Give the config of a dict; unknown keys raise ValueError."""
-        unknown = set(data) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ValueError(f"markers config: unknown keys {sorted(unknown)}")
-        data = dict(data)
-        if "block" in data:
-            data["block"] = BlockConfig.from_dict(data["block"])
-        return cls(**data)
+        """Give the config of a TOML table (sub-tables for nested settings).
+
+        Raises
+        ------
+        ValueError
+            An unknown key (the message names it and the known ones).
+        """
+        return settings_from_dict(cls, data, "markers config")
 
 
 @dataclass(frozen=True)

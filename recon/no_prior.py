@@ -30,13 +30,14 @@ from __future__ import annotations
 
 import itertools
 import logging
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from detect.hough_grid import HoughGrid, HoughGridConfig, find_grids
 from detect.preprocess import GreyImage
+from detect.settings import settings_from_dict
 from recon.camera import Camera
 from recon.design import TroughDesign
 from recon.transforms import Rigid3
@@ -68,21 +69,14 @@ class NoPriorConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> NoPriorConfig:
-        """Give the config of a TOML table (``[grid]`` a sub-table); unknown keys are errors.
+        """Give the config of a TOML table (sub-tables for nested settings).
 
         Raises
         ------
         ValueError
-            A key that is not a field (the message names it).
+            An unknown key (the message names it and the known ones).
         """
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"no-prior config: unknown keys {unknown} (known: {sorted(known)})")
-        data = dict(data)
-        if "grid" in data:
-            data["grid"] = HoughGridConfig.from_dict(data["grid"])
-        return cls(**data)
+        return settings_from_dict(cls, data, "no-prior config")
 
 
 @dataclass(frozen=True)

@@ -7,11 +7,12 @@ Every function here takes raw (distorted) pixels and undistorts them through the
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from detect.settings import settings_from_dict
 from recon.camera import Camera
 from recon.checks import as_points
 from recon.tracks import Tracks
@@ -31,11 +32,14 @@ class TriangulationConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> TriangulationConfig:
-        """Give the config of a dict (a TOML table); unknown keys raise ValueError."""
-        unknown = set(data) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ValueError(f"triangulation config: unknown keys {sorted(unknown)}")
-        return cls(**data)
+        """Give the config of a TOML table (sub-tables for nested settings).
+
+        Raises
+        ------
+        ValueError
+            An unknown key (the message names it and the known ones).
+        """
+        return settings_from_dict(cls, data, "triangulation config")
 
 
 @dataclass(frozen=True)

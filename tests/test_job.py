@@ -257,16 +257,21 @@ def test_job_config_file(tmp_path):
     good = tmp_path / "job.toml"
     good.write_text(
         "[analysis]\nslope_error_mrad = 2.5\n[reconstruction.bundle]\nrobust_loss = 'cauchy'\n"
-        "[detection]\nprior_sigma_m = 3.5\nmin_confidence = 0.6\n"
+        "[detection]\nprior_sigma_m = 3.5\nmin_confidence = 0.6\nsearch_px = [9.0, 3.0]\n"
+        "[detection.coarse]\ncap_px = 10.0\n"
     )
     config = load_job_config(good)
     assert config.analysis.slope_error_mrad == 2.5
     assert config.pipeline.block.bundle.robust_loss == "cauchy"
     assert (config.detection.prior_sigma_m, config.detection.min_confidence) == (3.5, 0.6)
+    assert config.detection.search_px == (9.0, 3.0)  # a tuple, as the default
+    assert config.detection.coarse.cap_px == 10.0
     for table, match in (
         ("[detection]\nprior_sigma = 3.0\n", r"bad\.toml: .*unknown keys \['prior_sigma'\]"),
         ("[detection]\nmin_confidence = 2\n", r"bad\.toml: .*min_confidence must be in"),
-        ("[detection]\ncoarse = 1\n", r"bad\.toml: .*unknown keys \['coarse'\]"),
+        ("[detection]\ncoarse = 1\n", r"bad\.toml: detection config\.coarse: expected a table"),
+        ("[detection.coarse]\ncap = 1\n", r"bad\.toml: detection config\.coarse: unknown keys"),
+        ("[detection]\nmin_confidence = {a = 1}\n", r"min_confidence is a setting, not a table"),
     ):
         (tmp_path / "bad.toml").write_text(table)
         with pytest.raises(InputError, match=match):

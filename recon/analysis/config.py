@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
+
+from detect.settings import settings_from_dict
 
 SUN_MODELS = ("pillbox", "buie", "gaussian")
 
@@ -45,8 +46,4 @@ class AnalysisConfig:
     @classmethod
     def from_dict(cls, data: dict, source: str = "analysis") -> AnalysisConfig:
         """Give the config of a parsed table; unknown keys raise a ValueError naming them."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{source}: unknown key(s) {unknown} (known: {sorted(known)})")
-        return cls(**data)
+        return settings_from_dict(cls, data, source)

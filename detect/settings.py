@@ -1,0 +1,50 @@
+"""Frozen dataclass settings from a parsed table (TOML), every key checked.
+
+One reader for every configuration class of the package (recon's too: detect must not
+import recon, the other way round is allowed): unknown keys are errors that name the
+table, nested settings classes are read from sub-tables, and lists become tuples where
+the default is one (TOML has no tuples).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+def _default(field: dataclasses.Field) -> Any:
+    if field.default is not dataclasses.MISSING:
+        return field.default
+    if field.default_factory is not dataclasses.MISSING:
+        return field.default_factory()
+    return dataclasses.MISSING
+
+
+def settings_from_dict(cls: type[T], data: dict, where: str) -> T:
+    """Give ``cls`` built from ``data``; ``where`` names the table in errors.
+
+    Raises
+    ------
+    ValueError
+        An unknown key, or a sub-table where a plain value belongs (the message names
+        the table, the keys and the known ones).
+    """
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a table, got {data!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown} (known: {sorted(fields)})")
+    values = {}
+    for key, value in data.items():
+        default = _default(fields[key])
+        if dataclasses.is_dataclass(default):
+            value = settings_from_dict(type(default), value, f"{where}.{key}")
+        elif isinstance(value, dict):
+            raise ValueError(f"{where}: {key} is a setting, not a table")
+        elif isinstance(default, tuple) and isinstance(value, list):
+            value = tuple(value)
+        values[key] = value
+    return cls(**values)
