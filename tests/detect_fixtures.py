@@ -29,12 +29,16 @@ SMALL_SCENE = {
 }  # fmt: skip
 
 
-def small_scene(seed: int = 5, flight: dict | None = None, **conditions: object) -> Scene:
-    """Give the small scene with ``conditions`` (and flight settings) over the defaults."""
+def small_scene(
+    seed: int = 5, flight: dict | None = None, camera: dict | None = None, **conditions: object
+) -> Scene:
+    """Give the small scene with ``conditions`` (and flight, camera settings) over the
+    defaults."""
     data = {
         **SMALL_SCENE,
         "seed": seed,
         "flight": {**SMALL_SCENE["flight"], **(flight or {})},
+        "camera": {**SMALL_SCENE["camera"], **(camera or {})},
         "conditions": {**SMALL_SCENE["conditions"], **conditions},
     }
     return build_scene(scene_from_dict(data))

@@ -6,6 +6,7 @@ import functools
 
 import numpy as np
 import pytest
+from detect_fixtures import small_scene
 
 from detect.preprocess import edge_distance_map, grey_from_bytes
 from recon.camera import Camera
@@ -21,29 +22,14 @@ from recon.coarse_pose import (
 )
 from recon.column_check import column_pitch_m, shifted
 from recon.transforms import Rigid3
-from scenes.config import scene_from_dict
-from scenes.scene import build_scene, render_image
-
-SCENE = {
-    "name": "coarse-test",
-    "design": "small",
-    "seed": 3,
-    "errors": {"canting_sigma_mrad": [1.0, 1.0, 0.3], "offset_sigma_mm": [0.5, 0.5, 0.5]},
-    "flight": {
-        "pattern": "orbit", "views": 2, "altitude_m": [2.6, 2.8], "radius_m": 0.6,
-        "look_jitter_m": 0.05, "prior_position_sigma_m": 0.1, "prior_angle_sigma_deg": 0.5,
-    },
-    "camera": {"width": 1200, "height": 900, "fx": 940.0, "fy": 940.0, "k1": -0.04, "k2": 0.01},
-    "conditions": {
-        "shading": "flat", "receiver": False, "supports": False, "noise": 0.01,
-        "shot_noise": 0.01, "vignetting": 0.0, "jpeg_quality": 0, "supersample": 2,
-    },
-}  # fmt: skip
+from scenes.scene import render_image
 
 
 @functools.lru_cache(maxsize=1)
 def _scene():
-    return build_scene(scene_from_dict(SCENE))
+    # A smaller camera than the detection tests' (1200 x 900): the search runs on it whole.
+    camera = {"width": 1200, "height": 900, "fx": 940.0, "fy": 940.0}
+    return small_scene(3, camera=camera, noise=0.01, shot_noise=0.01, supersample=2)
 
 
 @functools.lru_cache(maxsize=2)
