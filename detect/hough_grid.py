@@ -21,19 +21,22 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
 from detect.preprocess import noise_sigma
-from detect.settings import settings_from_dict
+from detect.settings import FromTable
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class HoughGridConfig:
+class HoughGridConfig(FromTable):
     """Settings of the lattice search, in pixels of the reduced image."""
+
+    TABLE: ClassVar[str] = "hough grid config"
 
     blur_sigma_px: float = 1.0  # Gaussian blur before binarising (sensor noise)
     blackhat_px: int = 7  # black-hat kernel: dark lines narrower than this are gaps
@@ -57,17 +60,6 @@ class HoughGridConfig:
     min_arm_px: int = 8  # edge pixels per line in a crossing's window, to keep the crossing
     min_lines: int = 2  # per family, for a grid
     min_contrast_sigmas: float = 6.0  # mirrors and ground differ by this many noise sigmas
-
-    @classmethod
-    def from_dict(cls, data: dict) -> HoughGridConfig:
-        """Give the config of a TOML table (sub-tables for nested settings).
-
-        Raises
-        ------
-        ValueError
-            An unknown key (the message names it and the known ones).
-        """
-        return settings_from_dict(cls, data, "hough grid config")
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ the default is one (TOML has no tuples).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, TypeVar
+from typing import Any, ClassVar, Self, TypeVar
 
 T = TypeVar("T")
 
@@ -48,3 +48,23 @@ def settings_from_dict(cls: type[T], data: dict, where: str) -> T:
             value = tuple(value)
         values[key] = value
     return cls(**values)
+
+
+class FromTable:
+    """Mixin for frozen settings dataclasses: ``from_dict`` reads one from a TOML table.
+
+    ``TABLE`` names the table in error messages.
+    """
+
+    TABLE: ClassVar[str] = "settings"
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Self:
+        """Give the settings of a TOML table (sub-tables for nested settings).
+
+        Raises
+        ------
+        ValueError
+            An unknown key (the message names it and the known ones).
+        """
+        return settings_from_dict(cls, data, cls.TABLE)

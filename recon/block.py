@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
 import numpy as np
 
-from detect.settings import settings_from_dict
+from detect.settings import FromTable
 from recon.bundle import BundleConfig, BundleResult, bundle_adjust, with_covariance
 from recon.camera import Camera
 from recon.tracks import Tracks
@@ -21,8 +22,10 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class BlockConfig:
+class BlockConfig(FromTable):
     """Options of :func:`reconstruct_block`."""
+
+    TABLE: ClassVar[str] = "block config"
 
     first_gate_px: float = 40.0  # triangulation gate with starting poses (coarse)
     pnp_min_points: int = 6  # known points an image needs for PnP
@@ -30,17 +33,6 @@ class BlockConfig:
     max_rounds: int = 6  # add-images-and-readjust rounds
     triangulation: TriangulationConfig = field(default_factory=TriangulationConfig)
     bundle: BundleConfig = field(default_factory=BundleConfig)
-
-    @classmethod
-    def from_dict(cls, data: dict) -> BlockConfig:
-        """Give the config of a TOML table (sub-tables for nested settings).
-
-        Raises
-        ------
-        ValueError
-            An unknown key (the message names it and the known ones).
-        """
-        return settings_from_dict(cls, data, "block config")
 
 
 def reconstruct_block(

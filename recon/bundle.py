@@ -17,11 +17,12 @@ import contextlib
 import logging
 import time
 from dataclasses import dataclass, replace
+from typing import ClassVar
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from detect.settings import settings_from_dict
+from detect.settings import FromTable
 from recon import schur_lm
 from recon.bundle_problem import (
     INTRINSIC_NAMES,
@@ -47,8 +48,10 @@ def _blas_threads(config: BundleConfig):
 
 
 @dataclass(frozen=True)
-class BundleConfig:
+class BundleConfig(FromTable):
     """Options of :func:`bundle_adjust`."""
+
+    TABLE: ClassVar[str] = "bundle config"
 
     solver: str = "schur_lm"  # "schur_lm" (own LM, Schur complement) or "scipy" (lsmr)
     refine_intrinsics: tuple[str, ...] = ()  # any of f, cx, cy, k1, k2 (shared camera)
@@ -83,17 +86,6 @@ class BundleConfig:
             raise ValueError(
                 f"robust_loss: unknown {self.robust_loss!r}; choose from {schur_lm.LOSSES}"
             )
-
-    @classmethod
-    def from_dict(cls, data: dict) -> BundleConfig:
-        """Give the config of a TOML table (sub-tables for nested settings).
-
-        Raises
-        ------
-        ValueError
-            An unknown key (the message names it and the known ones).
-        """
-        return settings_from_dict(cls, data, "bundle config")
 
 
 @dataclass(frozen=True)

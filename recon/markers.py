@@ -12,12 +12,13 @@ import io
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
-from detect.settings import settings_from_dict
+from detect.settings import FromTable
 from recon.block import BlockConfig, reconstruct_block
 from recon.bundle import BundleResult
 from recon.camera import Camera
@@ -29,8 +30,10 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class MarkerConfig:
+class MarkerConfig(FromTable):
     """Options of the marker pipeline."""
+
+    TABLE: ClassVar[str] = "markers config"
 
     dictionary: str = "DICT_4X4_1000"  # cv2.aruco predefined dictionary
     adaptive_thresh_constant: float = 10.0  # as OpenCSP sets it
@@ -41,17 +44,6 @@ class MarkerConfig:
     # 3.5, 4.0 mm as aligned; 0.69 -> 1.8, 1.8, 2.7 mm after a rigid fit)
     corner_refinement: str = "none"
     block: BlockConfig = field(default_factory=lambda: BlockConfig(pnp_min_points=4))
-
-    @classmethod
-    def from_dict(cls, data: dict) -> MarkerConfig:
-        """Give the config of a TOML table (sub-tables for nested settings).
-
-        Raises
-        ------
-        ValueError
-            An unknown key (the message names it and the known ones).
-        """
-        return settings_from_dict(cls, data, "markers config")
 
 
 @dataclass(frozen=True)

@@ -31,13 +31,14 @@ from __future__ import annotations
 import itertools
 import logging
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
 from detect.hough_grid import HoughGrid, HoughGridConfig, find_grids
 from detect.preprocess import GreyImage
-from detect.settings import settings_from_dict
+from detect.settings import FromTable
 from recon.camera import Camera
 from recon.design import TroughDesign
 from recon.transforms import Rigid3
@@ -46,8 +47,10 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class NoPriorConfig:
+class NoPriorConfig(FromTable):
     """Settings of the pose search with no prior (pixels of the reduced image)."""
+
+    TABLE: ClassVar[str] = "no-prior config"
 
     grid: HoughGridConfig = field(default_factory=HoughGridConfig)
     # Design gaps narrower than this are one line in the picture, at their centre (a
@@ -66,17 +69,6 @@ class NoPriorConfig:
     max_dropped: int = 2  # image lines per family a labelling may leave out (beyond surplus)
     refine_best: int = 60  # labellings, best fitting their own crossings, scored in full
     min_edge_share: float = 0.6  # of the gap lines the pose shows, on lines of the picture
-
-    @classmethod
-    def from_dict(cls, data: dict) -> NoPriorConfig:
-        """Give the config of a TOML table (sub-tables for nested settings).
-
-        Raises
-        ------
-        ValueError
-            An unknown key (the message names it and the known ones).
-        """
-        return settings_from_dict(cls, data, "no-prior config")
 
 
 @dataclass(frozen=True)

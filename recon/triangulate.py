@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
-from detect.settings import settings_from_dict
+from detect.settings import FromTable
 from recon.camera import Camera
 from recon.checks import as_points
 from recon.tracks import Tracks
@@ -22,24 +23,15 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class TriangulationConfig:
+class TriangulationConfig(FromTable):
     """Gates of :func:`triangulate_tracks`."""
+
+    TABLE: ClassVar[str] = "triangulation config"
 
     min_views: int = 2  # observations a point needs
     min_angle_deg: float = 1.5  # largest angle between two of its rays must reach this
     max_reprojection_px: float = 4.0  # an observation further off is dropped
     refine_iterations: int = 8  # Gauss-Newton steps after the DLT
-
-    @classmethod
-    def from_dict(cls, data: dict) -> TriangulationConfig:
-        """Give the config of a TOML table (sub-tables for nested settings).
-
-        Raises
-        ------
-        ValueError
-            An unknown key (the message names it and the known ones).
-        """
-        return settings_from_dict(cls, data, "triangulation config")
 
 
 @dataclass(frozen=True)
