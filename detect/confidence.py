@@ -16,11 +16,12 @@ et150-lawnmower 3; 482 found, visible corners, 17 % beyond 0.5 px. In-sample, co
 given p in [0.9, 1] were within 0.5 px 96 % of the time, p in [0.4, 0.8): 68 %,
 p < 0.2: 5 %.
 
-Checked held out (scripts/fit_confidence.py, after the detector's strip profiles and
-edge-shown column test; the odd-numbered bench views of all four presets, et150-hard
-included: 650 corners, 22 % beyond 0.5 px): p in [0.9, 1]: 98 % within 0.5 px (409
-corners), [0.8, 0.9): 87 %, [0.5, 0.8): 60 %, [0.2, 0.5): 26 %, below 0.2: 16 %. A
-refit on the even-numbered views calibrated no better held out, so the weights stand.
+Checked held out (scripts/fit_confidence.py; the odd-numbered bench views of all four
+presets, et150-hard included; agreement as the detector now gives it, the smaller of the
+pose's and the facet's, facet_agreement_px: 656 corners, 21 % beyond 0.5 px): p in
+[0.9, 1]: 97 % within 0.5 px (451 corners), [0.8, 0.9): 78 %, [0.5, 0.8): 60 %,
+[0.2, 0.5): 34 %, below 0.2: 15 %. A refit on the even-numbered views calibrated no
+better held out, so the weights stand.
 """
 
 from __future__ import annotations
@@ -90,3 +91,46 @@ def corner_confidence(
     z = x @ weights(config)
     p = 1.0 / (1.0 + np.exp(-np.clip(np.nan_to_num(z, nan=-50.0), -50.0, 50.0)))
     return np.where(np.asarray(found), p, 0.0)
+
+
+def facet_agreement_px(
+    facet_ids: np.ndarray, offset_px: np.ndarray, usable: np.ndarray, min_others: int = 2
+) -> np.ndarray:
+    """Give each corner's distance from the pose's reprojection, less its facet's shift.
+
+    A facet canted or moved by millimetres shifts all its corners from where the design
+    and the pose put them (0.5 px median, 1.6 px at most on et150-lawnmower from 10 m):
+    that is what the survey measures, and a corner must not lose confidence for it. The
+    shift is the mean offset of the facet's other usable corners (leave one out), so a
+    corner that disagrees with its own facet still stands out.
+
+    Parameters
+    ----------
+    facet_ids : (N, 2) int ndarray
+        Row and column of each corner's facet.
+    offset_px : (N, 2) ndarray
+        Measured corner less its reprojection.
+    usable : (N,) bool ndarray
+        Corners whose offsets may speak for their facet (found, not far off).
+    min_others : int
+        Fewer usable other corners in the facet: the plain distance is given.
+
+    Returns
+    -------
+    (N,) ndarray
+    """
+    offset = np.asarray(offset_px, float)
+    out = np.linalg.norm(offset, axis=1)
+    usable = np.asarray(usable, bool) & np.isfinite(offset).all(axis=1)
+    _, facet = np.unique(np.asarray(facet_ids), axis=0, return_inverse=True)
+    facet = facet.reshape(-1)
+    count = np.bincount(facet, weights=usable.astype(float))
+    total = np.stack(
+        [np.bincount(facet, weights=np.where(usable, offset[:, i], 0.0)) for i in range(2)], 1
+    )
+    others = count[facet] - usable
+    mean_others = (total[facet] - np.where(usable[:, None], offset, 0.0)) / np.maximum(others, 1.0)[
+        :, None
+    ]
+    local = np.linalg.norm(offset - mean_others, axis=1)
+    return np.where(others >= min_others, local, out)

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detect.confidence import ConfidenceConfig, corner_confidence
+from detect.confidence import ConfidenceConfig, corner_confidence, facet_agreement_px
 from detect.corners import CornerConfig, CornerMeasurements, refine_corners
 from detect.observations import Observations
 from detect.preprocess import GreyImage, grey_from_array, noise_sigma, read_grey
@@ -67,6 +67,7 @@ class DetectConfig:
     columns: ColumnConfig = field(default_factory=ColumnConfig)
     min_confidence: float = 0.2  # corners below (95 % of them beyond 0.5 px) are not reported
     max_agreement_px: float = 1.5  # farther from the PnP reprojection: reported missing
+    facet_usable_px: float = 3.0  # corners this near their reprojection speak for their facet
     # Those, and corners not found, measured again in a window this wide about the final
     # pose's reprojection (0: not), kept if they agree with it this closely.
     second_look_px: float = 1.0
@@ -374,6 +375,13 @@ def _finish(
         meas, agreement = _second_look(
             grey, camera, design, pose, pred, meas, agreement, noise, config
         )
+    # Agreement with the pose, less the shift of the corner's own facet: a canted facet
+    # is the finding, not a misread (detect.confidence.facet_agreement_px).
+    usable = meas.found & (agreement <= config.facet_usable_px)
+    local = facet_agreement_px(pred.ids[:, :2], meas.uv_px - reproj, usable)
+    # Either is evidence of a well-read corner: the pose's (its facet as designed) or its
+    # own facet's (canted or moved); a misread corner disagrees with both.
+    agreement = np.minimum(agreement, local)
     conf = corner_confidence(
         agreement, meas.residual_px, meas.contrast_sigma, meas.sigma_px, meas.found,
         config.confidence,

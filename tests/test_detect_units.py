@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
-from detect.confidence import corner_confidence
+from detect.confidence import corner_confidence, facet_agreement_px
 from detect.corners import CornerMeasurements
 from detect.edge_fit import EdgeFitConfig, fit_edge_models
 from detect.quadrants import contour_corners
@@ -166,3 +166,23 @@ def test_contour_corner_not_found_off_the_facet():
     uv, found = contour_corners(image, (true_uv + 40.0)[None], into, np.array([15.0]))
     assert not found[0]
     np.testing.assert_array_equal(uv[0], true_uv + 40.0)
+
+
+def test_facet_agreement_forgives_a_moved_facet_not_a_misread_corner():
+    ids = np.array([[0, 0]] * 4 + [[0, 1]] * 4 + [[1, 0]] * 2)
+    offset = np.zeros((10, 2))
+    offset[:4] = [1.2, 0.0]  # facet (0, 0) canted: all four corners 1.2 px off the design
+    offset[4:8] = [0.05, -0.05]
+    offset[6] = [2.0, 0.0]  # facet (0, 1): one corner misread by 2 px
+    offset[8:] = [1.0, 1.0]  # facet (1, 0): two corners, too few to speak for each other
+    usable = np.ones(10, bool)
+    local = facet_agreement_px(ids, offset, usable)
+    np.testing.assert_allclose(local[:4], 0.0, atol=1e-12)
+    assert np.all(local[[4, 5, 7]] < 0.8)  # the misread corner pulls its facet's mean
+    assert local[6] > 1.9
+    np.testing.assert_allclose(local[8:], np.sqrt(2.0))  # plain distances
+    # A corner that may not speak for its facet still gets its facet's verdict.
+    usable[6] = False
+    local = facet_agreement_px(ids, offset, usable)
+    np.testing.assert_allclose(local[[4, 5, 7]], 0.0, atol=1e-12)
+    assert abs(local[6] - np.hypot(1.95, 0.05)) < 1e-9
