@@ -93,6 +93,33 @@ def corner_confidence(
     return np.where(np.asarray(found), p, 0.0)
 
 
+def facet_shift_px(
+    facet_ids: np.ndarray, offset_px: np.ndarray, usable: np.ndarray, min_others: int = 2
+) -> np.ndarray:
+    """Give each corner its facet's shift from the pose: the mean offset of the facet's
+    other usable corners (leave one out), shape (N, 2); NaN with fewer than ``min_others``.
+
+    Parameters
+    ----------
+    facet_ids : (N, 2) int ndarray
+        Row and column of each corner's facet.
+    offset_px : (N, 2) ndarray
+        Measured corner less its reprojection.
+    usable : (N,) bool ndarray
+        Corners whose offsets may speak for their facet (found, not far off).
+    """
+    offset = np.asarray(offset_px, float)
+    usable = np.asarray(usable, bool) & np.isfinite(offset).all(axis=1)
+    _, facet = np.unique(np.asarray(facet_ids), axis=0, return_inverse=True)
+    facet = facet.reshape(-1)
+    count = np.bincount(facet, weights=usable.astype(float))
+    own = np.where(usable[:, None], offset, 0.0)
+    total = np.stack([np.bincount(facet, weights=own[:, i]) for i in range(2)], axis=1)
+    others = count[facet] - usable
+    shift = (total[facet] - own) / np.maximum(others, 1.0)[:, None]
+    return np.where((others >= min_others)[:, None], shift, np.nan)
+
+
 def facet_agreement_px(
     facet_ids: np.ndarray, offset_px: np.ndarray, usable: np.ndarray, min_others: int = 2
 ) -> np.ndarray:
@@ -120,17 +147,6 @@ def facet_agreement_px(
     (N,) ndarray
     """
     offset = np.asarray(offset_px, float)
-    out = np.linalg.norm(offset, axis=1)
-    usable = np.asarray(usable, bool) & np.isfinite(offset).all(axis=1)
-    _, facet = np.unique(np.asarray(facet_ids), axis=0, return_inverse=True)
-    facet = facet.reshape(-1)
-    count = np.bincount(facet, weights=usable.astype(float))
-    total = np.stack(
-        [np.bincount(facet, weights=np.where(usable, offset[:, i], 0.0)) for i in range(2)], 1
-    )
-    others = count[facet] - usable
-    mean_others = (total[facet] - np.where(usable[:, None], offset, 0.0)) / np.maximum(others, 1.0)[
-        :, None
-    ]
-    local = np.linalg.norm(offset - mean_others, axis=1)
-    return np.where(others >= min_others, local, out)
+    shift = facet_shift_px(facet_ids, offset, usable, min_others)
+    plain = np.linalg.norm(offset, axis=1)
+    return np.where(np.isfinite(shift[:, 0]), np.linalg.norm(offset - shift, axis=1), plain)

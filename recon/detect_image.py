@@ -29,7 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from detect.confidence import ConfidenceConfig, corner_confidence, facet_agreement_px
+from detect.confidence import (
+    ConfidenceConfig,
+    corner_confidence,
+    facet_agreement_px,
+    facet_shift_px,
+)
 from detect.corners import CornerConfig, CornerMeasurements, refine_corners
 from detect.observations import Observations
 from detect.preprocess import GreyImage, grey_from_array, noise_sigma, read_grey
@@ -174,20 +179,26 @@ def _second_look(
     meas: CornerMeasurements, agreement: np.ndarray, noise: float, config: DetectConfig,
 ) -> tuple[CornerMeasurements, np.ndarray]:  # fmt: skip
     """Give the corners measured again in a narrow window about the final pose's
-    reprojection, where the first measurement disagreed with it or found nothing."""
+    reprojection, moved by their facet's shift where the facet's other corners tell it,
+    where the first measurement disagreed with it or found nothing."""
     again = np.flatnonzero(~meas.found | (agreement > config.max_agreement_px))
     pred2 = predict(camera, design, pose, config.predict)
     if not len(again) or len(pred2) != len(pred) or not np.array_equal(pred2.ids, pred.ids):
         return meas, agreement
-    meas2 = refine_corners(
-        grey.full, pred2.query.subset(again), config.second_look_px, noise, config.corners
+    reproj = camera.project_world(pred.points_world, pose)
+    usable = meas.found & (agreement <= config.facet_usable_px)
+    shift = facet_shift_px(pred.ids[:, :2], meas.uv_px - reproj, usable)[again]
+    shift = np.nan_to_num(shift)  # no word from the facet: the pose's reprojection
+    query = pred2.query.subset(again)
+    query = replace(
+        query, uv_px=query.uv_px + shift, edge_uv_px=query.edge_uv_px + shift[:, None, None, :]
     )
-    reproj = camera.project_world(pred.points_world[again], pose)
-    agreement2 = np.linalg.norm(meas2.uv_px - reproj, axis=1)
+    meas2 = refine_corners(grey.full, query, config.second_look_px, noise, config.corners)
+    agreement2 = np.linalg.norm(meas2.uv_px - reproj[again] - shift, axis=1)
     # A second look is a weaker claim than a first one that agreed: it must agree closer.
     take = np.flatnonzero(meas2.found & (agreement2 <= config.second_look_agree_px))
     agreement = agreement.copy()
-    agreement[again[take]] = agreement2[take]
+    agreement[again[take]] = np.linalg.norm(meas2.uv_px[take] - reproj[again[take]], axis=1)
     return _put(meas, meas2, again[take], take), agreement
 
 
