@@ -17,7 +17,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from threadpoolctl import threadpool_limits
@@ -45,6 +45,8 @@ class ImageResult:
     skipped: str = ""
     seconds: float = 0.0
     cached: bool = False
+    note: str = ""  # what a user should know of an image that was used
+    unreadable: bool = False  # the file could not be read or decoded
 
 
 @dataclass(frozen=True)
@@ -59,6 +61,9 @@ class DetectTask:
     config_key: str
     clicked: Observations | None = None  # hand-clicked corners of this image
     config: object = None  # recon.detect_image.DetectConfig; None: the defaults
+    # Keep ids that are one image's convention (no prior): `detect` reports them with a
+    # warning, a flight (`reconstruct`) leaves such images out.
+    keep_convention_ids: bool = False
 
 
 @dataclass(frozen=True)
@@ -116,6 +121,8 @@ def _cache_path(task: DetectTask, image_bytes: bytes) -> Path | None:
     digest.update(_prior_key(task.prior).encode())
     if task.clicked is not None and len(task.clicked):
         digest.update(task.clicked.to_csv().encode())
+    if task.keep_convention_ids:
+        digest.update(b"keep convention ids")
     return Path(task.cache_dir) / f"{Path(task.path).name}.{digest.hexdigest()[:20]}.json"
 
 
@@ -135,13 +142,18 @@ def detect_task(task: DetectTask) -> ImageResult:
     try:
         data = Path(task.path).read_bytes()
     except OSError as exc:
-        return ImageResult(name, Observations.empty((name,)), f"cannot read: {exc.strerror}")
+        return ImageResult(
+            name, Observations.empty((name,)), f"cannot read: {exc.strerror}", unreadable=True
+        )
     cache = _cache_path(task, data)
     if cache is not None and cache.is_file():
         try:
             stored = json.loads(cache.read_text())
             obs = _observations_of_csv(stored["observations"], name)
-            return ImageResult(name, obs, stored["skipped"], stored["seconds"], cached=True)
+            return ImageResult(
+                name, obs, stored["skipped"], stored["seconds"], True, stored.get("note", ""),
+                stored.get("unreadable", False),
+            )  # fmt: skip
         except (OSError, ValueError, KeyError):
             log.warning("%s: cached result unreadable, detecting again", name)
     # One BLAS thread too: results then do not depend on where the image ran (thread
@@ -153,25 +165,26 @@ def detect_task(task: DetectTask) -> ImageResult:
                 grey, name, task.camera, task.design, task.prior,
                 task.config or DetectConfig(), clicked=task.clicked,
             )  # fmt: skip
-        result = ImageResult(name, found.observations, found.skipped)
+        note = found.note
         if found.ids_by_convention:
+            note = f"ids labelled within this image only, not across views ({found.note})"
+        result = ImageResult(name, found.observations, found.skipped, note=note)
+        if found.ids_by_convention and not task.keep_convention_ids:
             # Ids that are a convention of one image (no prior: a half turn, or whole
             # columns) would join wrong tracks across views: the flight does without.
-            result = ImageResult(
-                name, Observations.empty((name,)),
-                f"ids labelled within the image only, not across views ({found.note})",
-            )  # fmt: skip
-        elif found.note:
-            log.info("%s: %s", name, found.note)
+            result = ImageResult(name, Observations.empty((name,)), note)
     except ImageReadError as exc:
-        result = ImageResult(name, Observations.empty((name,)), _short_reason(str(exc), name))
+        reason = _short_reason(str(exc), name)
+        result = ImageResult(name, Observations.empty((name,)), reason, unreadable=True)
     seconds = time.perf_counter() - start
-    result = ImageResult(result.image, result.observations, result.skipped, seconds)
+    result = replace(result, seconds=seconds)
     if cache is not None:
         record = {
             "image": name,
             "skipped": result.skipped,
             "seconds": seconds,
+            "note": result.note,
+            "unreadable": result.unreadable,
             "observations": result.observations.to_csv(),
         }
         write_atomic(cache, json.dumps(record))
@@ -230,12 +243,15 @@ def detect_flight(
     on_result: Callable[[ImageResult], None] | None = None,
     clicks: dict[str, Observations] | None = None,
     config: object = None,
+    keep_convention_ids: bool = False,
 ) -> list[ImageResult]:
     """Detect every image; give the results in the images' order.
 
     ``on_result`` is called as each image finishes (progress), in completion order;
     ``clicks`` are hand-clicked corners per image name (recon.clicks); ``config`` is the
-    recon.detect_image.DetectConfig (None: the defaults).
+    recon.detect_image.DetectConfig (None: the defaults); ``keep_convention_ids`` keeps
+    the corners of images whose ids are that image's convention alone (no prior), which a
+    flight must not mix (see DetectTask).
     """
     from recon.detect_image import DetectConfig
 
@@ -247,11 +263,10 @@ def detect_flight(
         Path(cache_dir).mkdir(parents=True, exist_ok=True)
     clicks = clicks or {}
     tasks = [
-        DetectTask(
-            str(p), camera, design, priors.get(p.name), cache, key, clicks.get(p.name), config
-        )
+        DetectTask(str(p), camera, design, priors.get(p.name), cache, key, clicks.get(p.name),
+                   config, keep_convention_ids)
         for p in images
-    ]
+    ]  # fmt: skip
     runner = (
         _run_dask(tasks, parallel.scheduler)
         if parallel.scheduler
@@ -264,6 +279,8 @@ def detect_flight(
             by_name[result.image] = result
             if result.skipped:
                 log.warning("%s: skipped: %s", result.image, result.skipped)
+            elif result.note:
+                log.info("%s: %s", result.image, result.note)
             if on_result is not None:
                 on_result(result)
             bar(result.image)

@@ -119,7 +119,14 @@ def test_a_flight_leaves_out_ids_that_are_one_image_convention(tmp_path):
         config=config_for(scene),
     )  # fmt: skip
     assert len(result.observations) == 0
-    assert "ids labelled within the image only" in result.skipped
+    assert "ids labelled within this image only" in result.skipped
+    # `detect` keeps them, and says so.
+    (kept,) = detect_flight(
+        [path], scene.camera, scene.design, {}, None, Parallel(progress=False),
+        config=config_for(scene), keep_convention_ids=True,
+    )  # fmt: skip
+    assert not kept.skipped and len(kept.observations) >= 20
+    assert "ids labelled within this image only" in kept.note
 
 
 def test_no_trough_gives_no_corners_and_a_reason(tmp_path):
@@ -152,5 +159,11 @@ def test_detect_and_validate_cli(tmp_path, capsys):
     assert main(["validate", str(out / "observations.csv"), str(root / "truth.json")]) == 0
     assert (out / "validation.json").exists() and (out / "validation.png").exists()
     (root / "images" / "IMG_9999.png").write_bytes(b"garbage")
+    (out / "observations.csv").unlink()
     assert main([*args, "--out", str(out)]) == 2
     assert "IMG_9999.png" in capsys.readouterr().err
+    # The good image was done (from the cache) and written before the error.
+    text = (out / "observations.csv").read_text()
+    assert text.count("IMG_0000.png") >= 15
+    assert "IMG_9999.png" in (out / "skipped_images.csv").read_text()
+    assert list((out / "cache").glob("IMG_0000.png.*.json"))

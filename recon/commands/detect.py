@@ -6,6 +6,7 @@ import argparse
 import csv
 import io
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -13,13 +14,13 @@ import cv2
 
 from detect.observations import Observations
 from detect.overlay import draw_overlay
-from detect.preprocess import ImageReadError, read_grey
+from detect.preprocess import read_grey
 from recon.camera import load_camera
 from recon.checks import InputError
 from recon.commands.reconstruct import add_clicks_argument, load_clicks
 from recon.design import load_design
-from recon.detect_image import detect_image
 from recon.files import list_images, write_atomic
+from recon.job import Parallel, detect_flight
 from recon.job_config import load_job_config
 from recon.transforms import Rigid3
 
@@ -73,50 +74,66 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="job options TOML; its [detection] table applies (prior_sigma_m, min_confidence)",
     )  # fmt: skip
     parser.add_argument("--overlay", action="store_true", help="also write OUT/overlay/<image>.jpg")
-    parser.set_defaults(run=run)
+    parser.add_argument(
+        "--workers", type=int, default=min(2, os.cpu_count() or 1), help="local detection processes"
+    )
+    parser.add_argument("--scheduler", help="a dask.distributed scheduler, tcp://HOST:PORT")
+    parser.set_defaults(run=run, log_to_out=True)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Detect corners in every image; give the exit code."""
+    """Detect corners in every image (in parallel, cached in OUT/cache); give the exit code.
+
+    Raises
+    ------
+    InputError
+        After every readable image is done and written: an image could not be read.
+    """
     images = list_images(args.images)
     camera = load_camera(args.camera)
     design = load_design(args.trough)
     priors = read_poses_csv(args.poses) if args.poses else {}
     clicks = load_clicks(images, design, args.clicks)
     config = load_job_config(args.config).detection
-    parts, skipped = [], []
     start = time.perf_counter()
-    for i, path in enumerate(images, start=1):
-        try:
-            grey = read_grey(path)
-        except ImageReadError as exc:
-            raise InputError(str(exc)) from None
-        result = detect_image(
-            grey, path.name, camera, design, priors.get(path.name), config,
-            clicked=clicks.get(path.name),
-        )  # fmt: skip
-        if result.skipped:
-            log.warning("%s: skipped: %s", path.name, result.skipped)
-            skipped.append({"image": path.name, "reason": result.skipped})
-        elif result.ids_by_convention:
-            log.warning("%s: ids labelled within this image only: %s", path.name, result.note)
-        elif result.note:
-            log.info("%s: %s", path.name, result.note)
-        parts.append(result.observations)
-        log.info("%s: %d corners (%d of %d)", path.name, len(result.observations), i, len(images))
-        if args.overlay:
-            obs = result.observations
-            image = draw_overlay(grey.full, obs.uv_px, obs.confidence)
-            _ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 85])
-            write_atomic(args.out / "overlay" / (path.stem + ".jpg"), data.tobytes())
-    observations = Observations.concatenate(parts)
+    parallel = Parallel(
+        workers=max(1, args.workers), scheduler=args.scheduler, progress=not args.quiet
+    )
+    results = detect_flight(
+        images, camera, design, priors, args.out / "cache", parallel, clicks=clicks,
+        config=config, keep_convention_ids=True,
+    )  # fmt: skip
+    for result in results:
+        if result.note and not result.skipped and "within this image only" in result.note:
+            log.warning("%s: %s", result.image, result.note)
+    if args.overlay:
+        for path, result in zip(images, results, strict=True):
+            if not result.unreadable:
+                _write_overlay(path, result.observations, args.out / "overlay")
+    observations = Observations.concatenate([r.observations for r in results])
     write_atomic(args.out / "observations.csv", observations.to_csv())
+    skipped = [r for r in results if r.skipped]
     if skipped:
-        lines = ["image,reason"] + [f'{s["image"]},"{s["reason"]}"' for s in skipped]
+        lines = ["image,reason"] + [f'{r.image},"{r.skipped}"' for r in skipped]
         write_atomic(args.out / "skipped_images.csv", "\n".join(lines) + "\n")
     log.info(
         "wrote %s: %d corners from %d images (%d skipped) in %.1f s",
         args.out / "observations.csv", len(observations), len(images), len(skipped),
         time.perf_counter() - start,
     )  # fmt: skip
+    bad = [r for r in results if r.unreadable]
+    if bad:
+        folder = Path(args.images)
+        raise InputError(
+            f"{folder / bad[0].image}: {bad[0].skipped}"
+            + (f" (and {len(bad) - 1} more unreadable images)" if len(bad) > 1 else "")
+        )
     return 0
+
+
+def _write_overlay(path: Path, obs: Observations, folder: Path) -> None:
+    """Write the image with its corners drawn, coloured by confidence."""
+    grey = read_grey(path)
+    image = draw_overlay(grey.full, obs.uv_px, obs.confidence)
+    _ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    write_atomic(folder / (path.stem + ".jpg"), data.tobytes())
