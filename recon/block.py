@@ -125,11 +125,13 @@ def _better_poses(
     points = result.points_world
     poses: list[Rigid3 | None] = []
     replaced = 0
+    by_image = tracks.by_image()
     for i, (old, new) in enumerate(zip(result.cams_from_world, candidates, strict=True)):
         if old is None or new is None:
             poses.append(old if old is not None else new)
             continue
-        sel = (tracks.image_index == i) & result.point_valid[tracks.point_index]
+        obs = by_image[i]
+        sel = obs[result.point_valid[tracks.point_index[obs]]]
         pts, uv = points[tracks.point_index[sel]], tracks.uv_px[sel]
         fits = [
             int(np.sum(np.linalg.norm(camera.project_world(pts, p) - uv, axis=1) < gate_px))

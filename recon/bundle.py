@@ -32,7 +32,7 @@ from recon.bundle_problem import (
 )
 from recon.camera import Camera
 from recon.tracks import Tracks
-from recon.transforms import Rigid3
+from recon.transforms import Rigid3, stack_poses
 
 log = logging.getLogger(__name__)
 
@@ -170,7 +170,7 @@ def check_geometry(
     obs &= views[tracks.point_index] >= 2
     if not np.any(obs):
         return "no overlap: no point is seen by two posed images", obs
-    centres = np.stack([p.centre() if p is not None else np.zeros(3) for p in cams_from_world])
+    _, _, centres = stack_poses(cams_from_world)
     rays = points_world[tracks.point_index[obs]] - centres[tracks.image_index[obs]]
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
     # The largest angle between a point's rays is at least the angle of each ray to the
@@ -393,8 +393,7 @@ def residuals_of(
     posed = np.array([p is not None for p in cams_from_world], bool)
     if not np.any(posed):
         return out
-    rotations = np.stack([p.rotation if p is not None else np.eye(3) for p in cams_from_world])
-    shifts = np.stack([p.translation if p is not None else np.zeros(3) for p in cams_from_world])
+    rotations, shifts, _ = stack_poses(cams_from_world)
     pts = points_world[tracks.point_index]
     sel = np.flatnonzero(posed[tracks.image_index] & np.all(np.isfinite(pts), axis=1))
     img = tracks.image_index[sel]

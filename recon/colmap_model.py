@@ -59,8 +59,9 @@ def build_reconstruction(
     )
     rec.add_camera_with_trivial_rig(cam)
     elements: dict[int, list] = {}
+    by_image = tracks.by_image()
     for i, pose in enumerate(cams_from_world):
-        sel = np.flatnonzero(use & (tracks.image_index == i))
+        sel = by_image[i][use[by_image[i]]]
         if pose is None or len(sel) == 0:
             continue
         points2d = pycolmap.Point2DList([pycolmap.Point2D(uv + _HALF) for uv in tracks.uv_px[sel]])
@@ -111,8 +112,9 @@ def reprojection_stats(
 ) -> tuple[float, float]:
     """Give (RMS px, 0.5 * sum of squares px^2) over the observations ``mask`` (N,)."""
     sq = []
+    by_image = tracks.by_image()
     for i, pose in enumerate(poses):
-        sel = np.flatnonzero(mask & (tracks.image_index == i))
+        sel = by_image[i][mask[by_image[i]]]
         if pose is None or len(sel) == 0:
             continue
         uv = camera.project_world(points[tracks.point_index[sel]], pose)
@@ -206,8 +208,9 @@ def model_text(
         "#   POINTS2D[] as (X, Y, POINT3D_ID)",
     ]
     track_of: dict[int, list[str]] = {}
+    by_image = tracks.by_image()
     for i, pose in enumerate(cams_from_world):
-        sel = np.flatnonzero(use & (tracks.image_index == i))
+        sel = by_image[i][use[by_image[i]]]
         if pose is None or len(sel) == 0:
             continue
         q, t = pose.quat_wxyz(), pose.translation

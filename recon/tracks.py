@@ -73,6 +73,12 @@ class Tracks:
         """Give the number of observations of each point, shape (P,)."""
         return np.bincount(self.point_index, minlength=self.n_points)
 
+    def by_image(self) -> list[np.ndarray]:
+        """Give the observation indices of each image, in tracks order, length n_images."""
+        order = np.argsort(self.image_index, kind="stable")
+        bounds = np.searchsorted(self.image_index[order], np.arange(self.n_images + 1))
+        return [order[bounds[i] : bounds[i + 1]] for i in range(self.n_images)]
+
     def subset(self, mask: np.ndarray) -> Tracks:
         """Give the tracks with only the observations where ``mask`` (N,) is true.
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -201,3 +202,19 @@ def look_at(centre: np.ndarray, target: np.ndarray, up: np.ndarray) -> Rigid3:
     y_axis = np.cross(z_axis, x_axis)
     rotation = np.stack([x_axis, y_axis, z_axis])
     return Rigid3(rotation, -rotation @ centre)
+
+
+def stack_poses(poses: Sequence[Rigid3 | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Give the rotations (n, 3, 3), translations (n, 3) and camera centres (n, 3) of
+    ``poses``; a missing pose (None) gives the identity and the origin."""
+    rotations = np.tile(np.eye(3), (len(poses), 1, 1))
+    translations = np.zeros((len(poses), 3))
+    centres = np.zeros((len(poses), 3))
+    for i, pose in enumerate(poses):
+        if pose is not None:
+            rotations[i], translations[i], centres[i] = (
+                pose.rotation,
+                pose.translation,
+                pose.centre(),
+            )
+    return rotations, translations, centres

@@ -17,7 +17,7 @@ from detect.settings import FromTable
 from recon.camera import Camera
 from recon.checks import as_points
 from recon.tracks import Tracks
-from recon.transforms import Rigid3
+from recon.transforms import Rigid3, stack_poses
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +61,6 @@ def pnp_pose(
     uv_px: np.ndarray,
     *,
     ransac_px: float | None = 8.0,
-    initial: Rigid3 | None = None,
 ) -> tuple[Rigid3 | None, np.ndarray]:
     """Give ``cam_from_world`` from 3D-2D pairs, and the inlier mask.
 
@@ -74,8 +73,6 @@ def pnp_pose(
         Raw pixels.
     ransac_px : float or None
         RANSAC threshold in pixels; None for a plain least-squares solve.
-    initial : Rigid3, optional
-        Starting pose (the RANSAC step is skipped).
 
     Returns
     -------
@@ -90,11 +87,7 @@ def pnp_pose(
         return None, inlier
     k, dist = camera.matrix(), camera.dist_coeffs()
     obj, img = points_world.reshape(-1, 1, 3), uv_px.reshape(-1, 1, 2)
-    if initial is not None:
-        rvec, tvec = initial.rotvec().reshape(3, 1), initial.translation.reshape(3, 1).copy()
-        ok, rvec, tvec = cv2.solvePnP(obj, img, k, dist, rvec, tvec, useExtrinsicGuess=True)
-        inlier[:] = True
-    elif ransac_px is not None and len(points_world) >= 6:
+    if ransac_px is not None and len(points_world) >= 6:
         ok, rvec, tvec, idx = cv2.solvePnPRansac(
             obj, img, k, dist, reprojectionError=ransac_px, iterationsCount=200,
             flags=cv2.SOLVEPNP_SQPNP,
@@ -125,9 +118,8 @@ def triangulate_dlt(cams_from_world: list[Rigid3], xy_norm: np.ndarray) -> np.nd
     xy_norm : (V, 2) ndarray
         Undistorted normalised image coordinates.
     """
-    rotations = np.stack([p.rotation for p in cams_from_world])[None]
-    translations = np.stack([p.translation for p in cams_from_world])[None]
-    return _dlt_batch(rotations, translations, np.asarray(xy_norm, float)[None])[0]
+    rotations, translations, _ = stack_poses(cams_from_world)
+    return _dlt_batch(rotations[None], translations[None], np.asarray(xy_norm, float)[None])[0]
 
 
 def _dlt_batch(rotations: np.ndarray, translations: np.ndarray, xy_norm: np.ndarray) -> np.ndarray:
@@ -255,9 +247,7 @@ def triangulate_tracks(
     inlier = np.zeros(len(tracks), bool)
     posed = np.array([p is not None for p in cams_from_world], bool)
     xy_all = camera.pixel_to_normalised(tracks.uv_px) if len(tracks) else np.zeros((0, 2))
-    rot = np.stack([p.rotation if p is not None else np.eye(3) for p in cams_from_world])
-    trans = np.stack([p.translation if p is not None else np.zeros(3) for p in cams_from_world])
-    centres = np.stack([p.centre() if p is not None else np.zeros(3) for p in cams_from_world])
+    rot, trans, centres = stack_poses(cams_from_world)
     gate_norm = config.max_reprojection_px / max(camera.fx, camera.fy)
     # the usable observations, grouped by point (stable: each point's in tracks order)
     alive = np.flatnonzero(posed[tracks.image_index])
@@ -380,9 +370,9 @@ def poses_by_pnp(
         Fewer known points in an image leave its pose None.
     """
     poses: list[Rigid3 | None] = [None] * tracks.n_images
-    for i in range(tracks.n_images):
-        sel = (tracks.image_index == i) & known[tracks.point_index]
-        if sel.sum() < min_points:
+    for i, obs in enumerate(tracks.by_image()):
+        sel = obs[known[tracks.point_index[obs]]]
+        if len(sel) < min_points:
             continue
         pose, inl = pnp_pose(
             camera, points_world[tracks.point_index[sel]], tracks.uv_px[sel], ransac_px=ransac_px

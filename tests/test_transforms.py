@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from recon.transforms import Rigid3, Sim3, look_at, umeyama
+from recon.transforms import Rigid3, Sim3, look_at, stack_poses, umeyama
 
 
 def test_compose_and_invert():
@@ -54,3 +54,15 @@ def test_look_at_points_the_camera():
     assert abs(target_cam[0]) < 1e-12 and abs(target_cam[1]) < 1e-12 and target_cam[2] > 0
     assert np.allclose(pose.centre(), centre)
     assert np.allclose(pose.rotation @ pose.rotation.T, np.eye(3))
+
+
+def test_stack_poses_fills_missing_ones_with_the_identity():
+    pose = Rigid3.from_rotvec(np.array([0.1, -0.2, 0.3]), np.array([1.0, 2.0, 3.0]))
+    rotations, translations, centres = stack_poses([None, pose, None])
+    assert rotations.shape == (3, 3, 3) and translations.shape == centres.shape == (3, 3)
+    np.testing.assert_array_equal(rotations[1], pose.rotation)
+    np.testing.assert_array_equal(translations[1], pose.translation)
+    np.testing.assert_allclose(centres[1], -pose.rotation.T @ pose.translation, atol=1e-12)
+    np.testing.assert_array_equal(rotations[[0, 2]], np.stack([np.eye(3)] * 2))
+    assert not translations[[0, 2]].any() and not centres[[0, 2]].any()
+    assert stack_poses([])[0].shape == (0, 3, 3)

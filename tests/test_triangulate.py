@@ -152,3 +152,14 @@ def test_batched_triangulation_matches_one_point_at_a_time(
     assert 2 < valid.sum() < tracks.n_points  # the gates did something
     assert np.array_equal(tri.valid, valid) and np.array_equal(tri.inlier, inlier)
     assert np.abs(tri.points_world[valid] - points[valid]).max() < 1e-9
+
+
+def test_tracks_by_image_gives_each_image_its_observations_in_order():
+    image_index = np.array([2, 0, 2, 1, 0, 2])
+    keys = np.arange(6)[:, None]
+    tracks = build_tracks(("a", "b", "c", "d"), image_index, keys, np.zeros((6, 2)))
+    groups = tracks.by_image()
+    assert len(groups) == 4
+    for i, group in enumerate(groups):
+        np.testing.assert_array_equal(group, np.flatnonzero(tracks.image_index == i))
+    assert len(groups[3]) == 0
