@@ -11,7 +11,6 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from detect.observations import Observations
@@ -141,15 +140,5 @@ def _write_colmap_model(folder: Path, reconstruction: Reconstruction) -> None:
     poses = [by_name.get(name) for name in tracks.image_names]
     keys = tracks.point_keys
     points = reconstruction.corners_trough_m[keys[:, 0], keys[:, 1], keys[:, 2]]
-    lookup = {}
-    obs = reconstruction.observations
-    for n in range(len(obs)):
-        lookup[(obs.image_names[obs.image_index[n]], obs.row[n], obs.col[n], obs.corner[n])] = n
-    inlier = np.array(
-        [
-            reconstruction.inlier[lookup[(tracks.image_names[i], *keys[p])]]
-            for i, p in zip(tracks.image_index, tracks.point_index, strict=True)
-        ],
-        bool,
-    )
+    inlier = reconstruction.inlier[tracks.observation_index]
     write_model_text(folder, model_text(reconstruction.camera, tracks, poses, points, inlier))

@@ -153,21 +153,8 @@ def reconstruct_from_observations(
     # Residuals and inliers per observation, in the order given.
     residuals = np.full((len(observations), 2), np.nan)
     inlier = np.zeros(len(observations), bool)
-    lookup = {
-        (tracks.image_names[i], *tracks.point_keys[p]): j
-        for j, (i, p) in enumerate(zip(tracks.image_index, tracks.point_index, strict=True))
-    }
-    for n in range(len(observations)):
-        key = (
-            observations.image_names[observations.image_index[n]],
-            observations.row[n],
-            observations.col[n],
-            observations.corner[n],
-        )
-        j = lookup.get(key)
-        if j is not None:
-            residuals[n] = result.residuals_px[j]
-            inlier[n] = result.inlier[j]
+    residuals[tracks.observation_index] = result.residuals_px
+    inlier[tracks.observation_index] = result.inlier
     skipped = [
         {"image": name, "reason": "not posed: too few corners tied to the rest of the flight"}
         for name, pose in zip(observations.image_names, poses_trough, strict=True)

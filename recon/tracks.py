@@ -34,6 +34,9 @@ class Tracks:
         Raw (distorted) pixels.
     weight : (N,) float ndarray
         Relative weight of each observation (from the detection confidence), > 0.
+    observation_index : (N,) int ndarray
+        Row of the observations the tracks were built from (build_tracks' input order);
+        defaults to 0..N-1.
     """
 
     image_names: tuple[str, ...]
@@ -42,6 +45,7 @@ class Tracks:
     point_index: np.ndarray
     uv_px: np.ndarray
     weight: np.ndarray
+    observation_index: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(np.asarray(self.image_index))
@@ -51,6 +55,8 @@ class Tracks:
         object.__setattr__(self, "point_index", np.asarray(self.point_index, np.int64))
         object.__setattr__(self, "uv_px", np.asarray(self.uv_px, float).reshape(n, 2))
         object.__setattr__(self, "weight", np.asarray(self.weight, float).reshape(n))
+        rows = np.arange(n) if self.observation_index is None else self.observation_index
+        object.__setattr__(self, "observation_index", np.asarray(rows, np.int64).reshape(n))
         if self.point_keys.ndim != 2:
             raise ValueError(f"Tracks: point_keys must be (P, K), got {self.point_keys.shape}")
         if len(self.point_index) != n or len(self.weight) != n:
@@ -91,6 +97,7 @@ class Tracks:
             self.point_index[mask],
             self.uv_px[mask],
             self.weight[mask],
+            self.observation_index[mask],
         )
 
 
@@ -139,6 +146,7 @@ def build_tracks(
         point_index[keep],
         uv_px[keep],
         weight[keep],
+        np.flatnonzero(keep),
     )
 
 
