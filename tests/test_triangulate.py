@@ -163,3 +163,16 @@ def test_tracks_by_image_gives_each_image_its_observations_in_order():
     for i, group in enumerate(groups):
         np.testing.assert_array_equal(group, np.flatnonzero(tracks.image_index == i))
     assert len(groups[3]) == 0
+
+
+def test_tracks_remember_which_observation_each_entry_is():
+    # Observation 1 has no weight and 3, 4 see one id twice in one image: all three drop.
+    image_index = np.array([0, 0, 1, 1, 1, 2])
+    keys = np.array([[0], [1], [2], [5], [5], [0]])
+    uv = np.arange(12.0).reshape(6, 2)
+    weight = np.array([1.0, 0.0, 1.0, 1.0, 1.0, 1.0])
+    tracks = build_tracks(("a", "b", "c"), image_index, keys, uv, weight)
+    np.testing.assert_array_equal(tracks.observation_index, [0, 2, 5])
+    np.testing.assert_array_equal(tracks.uv_px, uv[tracks.observation_index])
+    sub = tracks.subset(np.array([False, True, True]))
+    np.testing.assert_array_equal(sub.observation_index, [2, 5])
