@@ -161,21 +161,29 @@ def _bend(
 
     A gap across the trough follows the parabola and is an arc in any picture; its
     Hough line is a chord. The arc is followed from the line: the pixels within
-    ``band_px`` of the curve so far, in its direction, fitted again, a few times (a gap
-    along the trough stays straight: its quadratic term comes out near zero).
+    ``band_px`` of the curve so far, in its direction, fitted again, a few times, while
+    more pixels lie on the new curve than on the one before (a gap along the trough stays
+    straight: its quadratic term comes out near zero).
     """
     along, off = _frame(line, edge_uv_px)
     coef = np.zeros(3)
-    for _ in range(config.bend_rounds):
+    best, best_support = coef, -1
+    for _ in range(config.bend_rounds + 1):
         slope = np.polyval(np.polyder(coef), along)
         turn = np.abs(wrap_half(edge_normal_rad - (line[1] - np.arctan(slope))))
         near = (np.abs(off - np.polyval(coef, along)) <= config.band_px) & (
             turn <= np.deg2rad(config.normal_tolerance_deg)
         )
+        # A curve is kept only if more pixels lie on it than on the curve before: a
+        # quadratic fitted to a short run of pixels (or to a neighbouring line's) swings
+        # far off beyond them, and its crossings there are nowhere near a gap.
+        if near.sum() <= best_support:
+            break
+        best, best_support = coef, int(near.sum())
         if near.sum() < 3 * config.min_arm_px:
             break
         coef = np.polyfit(along[near], off[near], 2)
-    return coef
+    return best
 
 
 def family_lines(
