@@ -9,7 +9,9 @@ in two ways this module removes:
   on either side differ in brightness. Reading the gap's centre and subtracting half the
   design width carries every error of the gap's true width (facet offsets of 1 mm are
   0.26 px at 14 m) into the edge. Here both edges of the gap are fitted, with the three
-  levels (this facet, gap, next facet) and the blur width free.
+  levels (this facet, gap, next facet) and the blur width free, and the design width as
+  a prior: a gap narrower than about 2.5 blur sigmas (motion blur, defocus) shows its
+  width too weakly to fit it alone, and what is seen through it is no flat level.
 
 Each profile is fitted by variable projection: for given edge positions and blur, the
 levels follow from a linear least-squares solve; Gauss-Newton moves the positions and
@@ -36,6 +38,19 @@ class EdgeFitConfig:
     free_width_min_px: float = (
         0.0  # narrower gaps keep their design width (0: none; measured worse)
     )
+    # A gap narrower than the blur trades its width against its depth, and what is seen
+    # through it (the frame's beams, lit or shaded, the ground) is no flat level: a free
+    # width wandered by a pixel or more. The design width is a prior of this standard
+    # deviation, as a share of it (true gaps differ by facet offsets: 15-20 % measured
+    # on et150-orbit and -hard); 0: no prior.
+    width_prior_share: float = 0.3
+    # The prior's weight against the data's is the fit's RMS residual over this share
+    # of the design width, times this: samples 0.5 px apart of a blurred, compressed
+    # picture are not independent, so the data count for less than their number.
+    width_prior_weight: float = 1.0
+    # A gap wider than this many blur sigmas shows its width itself: its prior widens
+    # as the square of how much wider (0: the same prior for every gap).
+    width_prior_free_sigmas: float = 2.5
     sigma0_px: float = 1.0  # starting blur (1 sigma of a Gaussian)
     max_move_px: float = 1.5  # a fit moving farther from its start is not trusted
     sigma_range_px: tuple[float, float] = (0.2, 4.0)  # fitted blur outside: not trusted
@@ -169,6 +184,10 @@ def fit_edge_models(
     cols = [edge0_px] + ([width0] if two else []) + [np.full(m, np.log(config.sigma0_px))]
     theta = np.stack(cols, axis=1).astype(np.float64)
     start = theta.copy()
+    prior = two and config.width_prior_share > 0
+    if prior:
+        width_sd = config.width_prior_share * np.maximum(width0, 0.5)
+    n_used = np.maximum(w.sum(axis=1), 1.0)
     step = 1e-3
     for _ in range(config.iterations):
         r0, _ = _residual(y, w, s, theta, two)
@@ -179,7 +198,18 @@ def fit_edge_models(
             jac[..., k] = (_residual(y, w, s, t, two)[0] - r0) / step
         jac_t = jac.transpose(0, 2, 1)
         jtj = jac_t @ jac + 1e-9 * np.eye(theta.shape[1])
-        delta = -np.linalg.solve(jtj, jac_t @ r0[..., None])[..., 0]
+        jtr = jac_t @ r0[..., None]
+        if prior:
+            # One more residual, (width - design) / sd in units of the data's RMS.
+            rms = np.sqrt((r0**2).sum(axis=1) / np.maximum(n_used - 5.0, 1.0))
+            sd = width_sd
+            if config.width_prior_free_sigmas > 0:
+                blur = np.exp(theta[:, -1])
+                sd = sd * np.maximum(1.0, width0 / (config.width_prior_free_sigmas * blur)) ** 2
+            scale = config.width_prior_weight * rms / sd
+            jtj[:, 1, 1] += scale**2
+            jtr[:, 1, 0] += scale**2 * (theta[:, 1] - width0)
+        delta = -np.linalg.solve(jtj, jtr)[..., 0]
         if two:
             # A gap narrower than the blur trades width against depth: keep its design
             # width there (the centre line is still fitted), free it where it is wide.

@@ -48,6 +48,29 @@ def test_gap_model_finds_both_edges_in_linear_light():
     assert np.median(np.abs(wrong.edge_px - edge)) > 0.05
 
 
+def test_width_prior_holds_a_gap_narrower_than_the_blur():
+    # A 2 px gap under a 1.6 px blur: width and depth trade, and a free width wanders.
+    rng = np.random.default_rng(7)
+    edge = rng.uniform(-1.0, 1.0, 200)
+    width = 2.0 + rng.normal(0.0, 0.3, 200)  # true gaps about the design's 2 px
+    s = np.arange(-10, 14, 0.5)
+
+    def step(at: np.ndarray) -> np.ndarray:
+        return 0.5 * (1 + erf((s[None, :] - at[:, None]) / (np.sqrt(2) * 1.6)))
+
+    linear = 0.6 * (1 - step(edge)) + 0.1 * (step(edge) - step(edge + width))
+    linear += 0.45 * step(edge + width) + rng.normal(0.0, 0.01, (200, len(s)))
+    start = edge + rng.uniform(-0.5, 0.5, 200)
+    fit = fit_edge_models(linear, s, start, start + 2.0, None, EdgeFitConfig())
+    err = np.abs(fit.edge_px - edge)
+    assert fit.ok.mean() > 0.97
+    assert 0.03 < np.median(err) < 0.2  # the true widths differ from the prior's: not 0
+    free = fit_edge_models(
+        linear, s, start, start + 2.0, None, EdgeFitConfig(width_prior_share=0.0)
+    )
+    assert np.median(np.abs(free.edge_px - edge)) > 0.35
+
+
 def test_step_model_is_unbiased():
     rng = np.random.default_rng(1)
     edge = rng.uniform(-1.0, 1.0, 40)
