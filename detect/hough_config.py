@@ -31,6 +31,7 @@ class HoughGridConfig(FromTable):
     bend_rounds: int = 4  # rounds of following an arc from its Hough line
     window_share: float = 0.3  # crossing window radius, share of the local line spacing
     window_max_px: float = 60.0  # ... at most
+    window_min_px: float = 12.0  # ... at least (an arm needs min_arm_px beyond junction_px)
     normal_tolerance_deg: float = 20.0  # edge pixels turned more from a line are not its
     junction_px: float = 5.0  # edge pixels this near a crossing are not fitted
     min_arm_px: int = 8  # edge pixels per line in a crossing's window, to keep the crossing

@@ -132,7 +132,12 @@ def lattice_crossings(
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Give the crossings on the grid, (M, 2) undistorted px, and their lattice ids (M, 2)."""
     coarse, tangent_a, tangent_b = _cross_curves(lines, bends)
-    radius = np.minimum(config.window_share * _spacing(coarse), config.window_max_px)
+    # At least window_min_px: two curves of one arc (Hough peaks on its halves) can still
+    # cross each other at a crossing, and a window as small as their spacing holds no
+    # pixels at all.
+    radius = np.clip(
+        config.window_share * _spacing(coarse), config.window_min_px, config.window_max_px
+    )
     h, w = edges.shape
     uv, ij = [], []
     for i, j in np.ndindex(coarse.shape[:2]):

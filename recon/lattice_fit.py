@@ -210,15 +210,18 @@ def candidates(
 
 def edge_share(
     grid: HoughGrid, camera_r: Camera, design: TroughDesign, lattice: DesignLattice,
-    pose: Rigid3,
+    pose: Rigid3, lines_px: np.ndarray | None = None,
 ) -> float:  # fmt: skip
     """Give the share of the design's gap lines in the picture that ``pose`` puts within
     2 px of the grid's lines picture (reduced camera ``camera_r``; 0 when none is in it).
 
     A wrong labelling can fit the crossings it chose (a pose has six unknowns), but its
-    gap lines then run where the picture has none.
+    gap lines then run where the picture has none. ``lines_px`` (h, w) uint8, 255 on
+    lines, replaces the grid's own picture (e.g. the union of every reading's: the thin
+    gaps' reading has no outline, the collector's edges are lines of the others).
     """
-    if grid.lines_px is None:
+    lines_px = grid.lines_px if lines_px is None else lines_px
+    if lines_px is None:
         return 0.0
     pinhole = camera_r.without_distortion()
     points_cam = pose.apply(lattice.line_points(design))
@@ -226,6 +229,6 @@ def edge_share(
     uv = uv[pinhole.in_image(uv, 1.0)]
     if len(uv) == 0:
         return 0.0
-    dist = cv2.distanceTransform(255 - grid.lines_px, cv2.DIST_L2, 3)
+    dist = cv2.distanceTransform(255 - lines_px, cv2.DIST_L2, 3)
     u, v = np.round(uv).astype(int).T
     return float(np.mean(dist[v, u] <= 2.0))

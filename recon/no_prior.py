@@ -235,7 +235,10 @@ def pose_without_prior(
     points = lattice.points(best.design_ij[:, 0], best.design_ij[:, 1])
     uv_full = (grid.uv_px[best.obs] + 0.5) / grey.factor - 0.5
     pose, rms = _refine_full(camera, points, uv_full, best.pose)
-    share = edge_share(grid, camera_r, design, lattice, best.pose)
+    # Against every reading's lines: the collector's outer edges are lines of the
+    # mirrors-against-ground readings, not of the thin gaps'.
+    union = np.bitwise_or.reduce([g.lines_px for g, _ in labelled if g.lines_px is not None])
+    share = edge_share(grid, camera_r, design, lattice, best.pose, union)
     if share < config.min_edge_share:
         return NoPriorPose(
             None,
