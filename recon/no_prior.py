@@ -71,7 +71,10 @@ class NoPriorConfig(FromTable):
     refits: int = 3  # reassociate-and-refit rounds per labelling
     max_dropped: int = 2  # image lines per family a labelling may leave out (beyond surplus)
     refine_best: int = 60  # labellings, best fitting their own crossings, scored in full
-    min_edge_share: float = 0.6  # of the gap lines the pose shows, on lines of the picture
+    # Of the gap lines the pose shows, on lines of the picture. Only a first sieve: on the
+    # bench, right poses score 0.50-0.90 (gaps hidden by the receiver, faint gaps), a wrong
+    # one 0.65; detect_image's confirmation from the corners is what drops wrong poses.
+    min_edge_share: float = 0.5
 
 
 @dataclass(frozen=True)
