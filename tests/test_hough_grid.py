@@ -4,12 +4,16 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
-from detect.hough_grid import HoughGridConfig, find_grid
+from detect.hough_crossings import lattice_crossings
+from detect.hough_grid import HoughGridConfig, find_grid, find_grids
+from detect.hough_masks import orientation
 from detect.preprocess import grey_from_array, grey_from_bytes, noise_sigma
-from recon.no_prior import NoPriorConfig, pose_without_prior
+from recon.lattice_labels import design_lattice
+from recon.no_prior import NoPriorConfig, edge_share, pose_without_prior
 from recon.transforms import Rigid3
 from scenes.config import scene_from_dict
 from scenes.scene import build_scene, corner_truth, render_image
@@ -203,3 +207,51 @@ def test_configs_reject_unknown_keys():
     assert NoPriorConfig.from_dict({"grid": {"band_px": 2.0}}).grid.band_px == 2.0
     with pytest.raises(ValueError, match="bogus"):
         NoPriorConfig.from_dict({"grid": {"bogus": 1}})
+
+
+def _lines_picture(segments: list[tuple[tuple[int, int], tuple[int, int]]]) -> np.ndarray:
+    picture = np.zeros((300, 400), np.uint8)
+    for a, b in segments:
+        cv2.line(picture, a, b, 255, 1)
+    return picture
+
+
+def test_crossing_of_two_curves_of_one_gap_is_kept():
+    # Two Hough curves of one gap (u = 200) that cross each other at its crossing with
+    # v = 150: the window about the crossing must not shrink to their spacing there (0).
+    picture = _lines_picture([((200, 0), (200, 299)), ((0, 150), (399, 150)),
+                              ((0, 80), (399, 80)), ((100, 0), (100, 299))])  # fmt: skip
+    normal_rad = orientation(picture)
+    tilt = np.deg2rad(0.4)  # the duplicate, turned about (200, 150)
+    lines = (
+        np.array([[100.0, 0.0], [200.0, 0.0], [200.0 * np.cos(tilt) + 150.0 * np.sin(tilt), tilt]]),
+        np.array([[80.0, np.pi / 2], [150.0, np.pi / 2]]),
+    )
+    bends = (np.zeros((3, 3)), np.zeros((2, 3)))
+    valid = np.ones(picture.shape, bool)
+    uv, ij = lattice_crossings(lines, bends, picture, normal_rad, valid, HoughGridConfig())
+    at = [tuple(k) for k, p in zip(ij, uv, strict=True) if np.linalg.norm(p - (200, 150)) < 1.0]
+    assert (1, 1) in at and (2, 1) in at  # both curves' crossings with v = 150
+    assert len(uv) == 6  # and every other crossing, once per curve
+    assert np.abs(uv - np.round(uv)).max() < 0.6  # on the drawn pixels' lines
+
+
+def test_edge_share_against_every_reading():
+    scene = _scene()
+    grey = grey_from_bytes(render_image(scene, 0), "v0")
+    camera_r = scene.camera.scaled(grey.factor)
+    grids = [g for g in find_grids(grey.reduced, camera_r.matrix(), camera_r.dist_coeffs())
+             if g.found]  # fmt: skip
+    assert len(grids) >= 2
+    union = np.bitwise_or.reduce([g.lines_px for g in grids])
+    lattice = design_lattice(scene.design, NoPriorConfig().merge_gap_m)
+    true = scene.cam_from_world[0]
+    own = [edge_share(g, camera_r, scene.design, lattice, true) for g in grids]
+    every = edge_share(grids[0], camera_r, scene.design, lattice, true, union)
+    # No reading has every line of the true pose (measured 0.82 and 0.99); all have.
+    assert 0.95 <= every <= 1.0
+    assert min(own) < every - 0.1 and max(own) <= every
+    # Half a column along, the gap lines run between the picture's lines (measured 0.40).
+    pitch = scene.design.y_edges_m[1, 0] - scene.design.y_edges_m[0, 0]
+    off = true * Rigid3(np.eye(3), np.array([0.0, 0.5 * pitch, 0.0]))
+    assert 0.1 < edge_share(grids[0], camera_r, scene.design, lattice, off, union) < 0.5
