@@ -8,6 +8,12 @@ half turn and whole-column shifts the picture cannot tell apart), ``hough_exact_
 right even so), ``hough_corner_px_median`` (median over the good
 views of that median, full-resolution pixels) and ``hough_time_s`` (per image, decode
 included).
+
+End to end, ``recon.detect_image.detect_image`` with no prior on the same views:
+``hough_e2e_views_share`` (views that give corners), ``hough_e2e_wrong_ids`` (corners
+more than 5 px from the truth of their id, after undoing the conventions the result
+states: the half turn, and whole-column shifts where the columns are labelled within
+the image), ``hough_e2e_corners`` (per view) and ``hough_e2e_time_s`` (per image).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import numpy as np
 
 from detect.preprocess import read_grey
 from recon.design import TroughDesign
+from recon.detect_image import ImageDetection, detect_image
 from recon.no_prior import pose_without_prior
 from recon.transforms import Rigid3
 from scenes.config import load_scene, preset_names
@@ -36,6 +43,7 @@ VIEWS = {
     "et150-hard": (0, 2, 5, 9, 12),
 }
 GOOD_PX = 5.0
+WRONG_ID_PX = 5.0
 
 
 def _relabellings(design: TroughDesign) -> list[Rigid3]:
@@ -65,10 +73,41 @@ def _errors(scene, index: int, pose: Rigid3) -> tuple[float, float]:
     return out[3 * 2], min(out)  # shift 0 without the half turn is the labelling as given
 
 
+def _wrong_ids(scene, index: int, result: ImageDetection) -> int:
+    """Give how many corners lie more than WRONG_ID_PX from the truth of their id, under
+    the best of the labellings the result says are a convention."""
+    truth = {(t["row"], t["col"], t["corner"]): t for t in corner_truth(scene, index)}
+    obs = result.observations
+    ids = np.stack([obs.row, obs.col, obs.corner], axis=1)
+    rows, cols = scene.design.n_rows, scene.design.n_cols
+    variants = [ids]
+    if result.ids_by_convention and "half turn" in result.note:
+        variants.append(
+            np.stack([rows - 1 - ids[:, 0], cols - 1 - ids[:, 1], (ids[:, 2] + 2) % 4], 1)
+        )
+    within = "columns labelled within the image" in result.note
+    shifts = range(-cols, cols + 1) if within else (0,)
+    best = len(ids)
+    for k in shifts:
+        for labels in variants:
+            wrong = 0
+            for (r, c, corner), uv in zip(labels, obs.uv_px, strict=True):
+                t = truth.get((int(r), int(c) + k, int(corner)))
+                if (
+                    t is None
+                    or t["u"] is None
+                    or np.hypot(uv[0] - t["u"], uv[1] - t["v"]) > WRONG_ID_PX
+                ):
+                    wrong += 1
+            best = min(best, wrong)
+    return best
+
+
 def _bench_preset(name: str) -> dict:
     config, folder = load_scene(name)
     scene = build_scene(config, folder)
     exact, good, wrong, errs, times, messages = 0, 0, 0, [], [], []
+    e2e_views, e2e_wrong, e2e_corners, e2e_times = 0, 0, [], []
     views = VIEWS.get(name, (0,))
     for i in views:
         path = ROOT / name / scene.image_names[i]
@@ -76,8 +115,16 @@ def _bench_preset(name: str) -> dict:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(render_image(scene, i))
         t0 = time.perf_counter()
-        result = pose_without_prior(read_grey(path), scene.camera, scene.design)
+        grey = read_grey(path)
+        result = pose_without_prior(grey, scene.camera, scene.design)
         times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        found = detect_image(read_grey(path), path.name, scene.camera, scene.design, None)
+        e2e_times.append(time.perf_counter() - t0)
+        e2e_corners.append(len(found.observations))
+        if len(found.observations):
+            e2e_views += 1
+            e2e_wrong += _wrong_ids(scene, i, found)
         messages.append(f"{path.name}: {result.message}")
         if result.pose is None:
             continue
@@ -97,19 +144,26 @@ def _bench_preset(name: str) -> dict:
         "px": float(np.median(errs)) if errs else None,
         "time": float(np.median(times)),
         "messages": messages,
+        "e2e_views": e2e_views / len(views),
+        "e2e_wrong": e2e_wrong,
+        "e2e_corners": e2e_corners,
+        "e2e_time": float(np.median(e2e_times)),
     }
 
 
 def run() -> dict:
     """Give the no-prior pose figures per preset."""
     cv2.setNumThreads(1)
-    keys = ("success_share", "exact_share", "wrong_poses", "corner_px_median", "time_s", "messages")
+    keys = {
+        "success_share": "success", "exact_share": "exact", "wrong_poses": "wrong",
+        "corner_px_median": "px", "time_s": "time", "messages": "messages",
+        "e2e_views_share": "e2e_views", "e2e_wrong_ids": "e2e_wrong",
+        "e2e_corners": "e2e_corners", "e2e_time_s": "e2e_time",
+    }  # fmt: skip
     out: dict[str, dict] = {f"hough_{k}": {} for k in keys}
     for name in preset_names():
         r = _bench_preset(name)
-        for key, value in zip(
-            keys, ("success", "exact", "wrong", "px", "time", "messages"), strict=True
-        ):
+        for key, value in keys.items():
             out[f"hough_{key}"][name] = r[value]
     return out
 
