@@ -29,7 +29,7 @@ corners it predicts (recon.detect_image's acceptance and column check).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import cv2
@@ -63,7 +63,10 @@ class NoPriorConfig(FromTable):
     match_px: float = 3.0  # a crossing this near a design crossing's reprojection is it
     missing_weight: float = 0.5  # score lost per predicted crossing not found
     border_px: float = 8.0  # predicted crossings nearer the picture's border are not missed
-    min_points: int = 8  # labelled crossings for a pose (6 fit a wrong labelling as well)
+    min_points: int = 8  # labelled crossings for a pose (6 fit a wrong labelling as well) ...
+    # ... or this share of the design's crossings, if fewer (a 3 x 4 lattice in view
+    # seldom gives 8: small-fast view 0 gives 6 of its 12, right)
+    min_points_share: float = 0.5
     min_lines_each: int = 3  # ... on at least this many lines of each family
     max_rms_px: float = 1.0  # worse fits are not trusted
     min_facing_share: float = 0.8  # of the crossings seen from the mirror side
@@ -214,6 +217,9 @@ def pose_without_prior(
     if not any(g.found for g in grids):
         return NoPriorPose(None, grids[0].message, grid=grids[0])
     lattice = design_lattice(design, config.merge_gap_m)
+    n_design = len(lattice.x_m) * len(lattice.y_m)
+    least = min(config.min_points, int(np.ceil(config.min_points_share * n_design)))
+    config = replace(config, min_points=least)
     # Each reading of the picture is labelled; the one whose best labelling explains the
     # most is kept.
     labelled = [(g, candidates(g, LatticeScorer(g, camera_r, design, lattice, config), lattice,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 
 import cv2
@@ -12,10 +13,11 @@ from detect.hough_crossings import lattice_crossings
 from detect.hough_grid import HoughGridConfig, find_grid, find_grids
 from detect.hough_masks import orientation
 from detect.preprocess import grey_from_array, grey_from_bytes, noise_sigma
+from recon.detect_image import detect_image
 from recon.lattice_labels import design_lattice
 from recon.no_prior import NoPriorConfig, edge_share, pose_without_prior
 from recon.transforms import Rigid3
-from scenes.config import scene_from_dict
+from scenes.config import load_scene, scene_from_dict
 from scenes.scene import build_scene, corner_truth, render_image
 
 SCENE = {
@@ -255,3 +257,41 @@ def test_edge_share_against_every_reading():
     pitch = scene.design.y_edges_m[1, 0] - scene.design.y_edges_m[0, 0]
     off = true * Rigid3(np.eye(3), np.array([0.0, 0.5 * pitch, 0.0]))
     assert 0.1 < edge_share(grids[0], camera_r, scene.design, lattice, off, union) < 0.5
+
+
+def _label_errors(scene, index: int, result) -> np.ndarray:
+    """Give each corner's distance (N,) to the truth of its id, under the best of the
+    labellings the result says are a convention (half turn, whole-column shifts); inf
+    for an id not in view."""
+    obs = result.observations
+    truth = {(t["row"], t["col"], t["corner"]): t for t in corner_truth(scene, index)}
+    rows, cols = scene.design.n_rows, scene.design.n_cols
+    ids = np.stack([obs.row, obs.col, obs.corner], axis=1)
+    variants = [ids]
+    if result.ids_by_convention and "half turn" in result.note:
+        variants.append(
+            np.stack([rows - 1 - ids[:, 0], cols - 1 - ids[:, 1], (ids[:, 2] + 2) % 4], 1)
+        )
+    shifts = range(-cols, cols + 1) if "within the image" in result.note else (0,)
+    out = []
+    for labels, k in itertools.product(variants, shifts):
+        true = [truth.get((r, c + k, corner)) for r, c, corner in labels.tolist()]
+        uv = np.array(
+            [[t["u"], t["v"]] if t and t["u"] is not None else [np.inf] * 2 for t in true]
+        )
+        out.append(np.linalg.norm(obs.uv_px - uv, axis=1))
+    return min(out, key=lambda e: (np.sum(e > 5.0), np.median(e)))
+
+
+def test_no_prior_end_to_end_small_fast():
+    # A physical render (shading, receiver, supports, noise) of a small trough: its 3 x 4
+    # gap lattice gives 6-7 right crossings of 12-14, under the 8 a large design needs.
+    config, folder = load_scene("small-fast")
+    scene = build_scene(config, folder)
+    grey = grey_from_bytes(render_image(scene, 0), scene.image_names[0])
+    result = detect_image(grey, "v0", scene.camera, scene.design, None)
+    assert not result.skipped, result.skipped
+    errors = _label_errors(scene, 0, result)
+    assert 15 <= len(errors) <= 24  # of the 24 corners (measured 22)
+    assert errors.max() < 2.0  # no wrong id (a wrong id is a facet, 50 px or more, away)
+    assert 0.01 < np.median(errors) < 0.5  # measured 0.06 px
