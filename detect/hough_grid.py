@@ -15,6 +15,10 @@ again from the pixels about it (a short arc is straight to a fraction of a pixel
 The picture is read three ways (mirrors brighter than the ground, darker, and the thin
 gaps alone); :func:`find_grids` gives the lattice of each, :func:`find_grid` the one
 whose lines cross most often.
+
+The stages live in their own modules: detect.hough_masks (undistorted, binarised and
+lines pictures), detect.hough_lines (Hough peaks, families, one curve per gap),
+detect.hough_crossings (the crossings, measured again) and detect.hough_config.
 """
 
 from __future__ import annotations

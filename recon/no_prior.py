@@ -11,7 +11,12 @@ design's lines, and which image lines are not gaps (shadow edges, the receiver).
 gives a pose (SQPnP) from its own crossings; the best of those reproject every design
 crossing, take the image crossings they explain, and are fitted again to them. The
 labelling that explains the most crossings and predicts the fewest gap crossings that
-are not there wins; a pose needs crossings on three lines of each family.
+are not there wins; a pose needs crossings on three lines of each family, and eight of
+them (or half the design's, if fewer). The winner's gap lines must then lie on lines of
+the picture, of any of its readings (the thin gaps' reading has no outline).
+
+The labellings live in recon.lattice_labels, their poses and scores in
+recon.lattice_fit; this module picks the winner and states its conventions.
 
 Two ambiguities are in the grid itself. A half turn of the collector about its centre
 gives the same picture of a symmetric design, and a labelling shifted by whole columns
