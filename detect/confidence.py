@@ -131,16 +131,8 @@ def facet_agreement_px(
     shift is the mean offset of the facet's other usable corners (leave one out), so a
     corner that disagrees with its own facet still stands out.
 
-    Parameters
-    ----------
-    facet_ids : (N, 2) int ndarray
-        Row and column of each corner's facet.
-    offset_px : (N, 2) ndarray
-        Measured corner less its reprojection.
-    usable : (N,) bool ndarray
-        Corners whose offsets may speak for their facet (found, not far off).
-    min_others : int
-        Fewer usable other corners in the facet: the plain distance is given.
+    Parameters are :func:`facet_shift_px`'s; with fewer than ``min_others`` usable other
+    corners in the facet, the plain distance is given.
 
     Returns
     -------
