@@ -168,11 +168,19 @@ def rough_pose(
     if pose is None:
         return None
     res = _residuals(points_world, xy_norm, pose)
-    keep = res <= 3.0 * np.median(res)
+    keep = res <= 3.0 * _median(res)
     if min_points <= keep.sum() < len(res):
         pose = solve_pnp(points_world[keep], xy_norm[keep], pose) or pose
         res = _residuals(points_world, xy_norm, pose)
-    return float(np.median(res)), pose
+    return _median(res), pose
+
+
+def _median(values: np.ndarray) -> float:
+    """Give the median of a short (N,) array, as np.median does, at a fifth of its cost
+    (it runs twice for each of up to 10^5 labellings)."""
+    ordered = np.sort(values)
+    n = len(ordered)
+    return float((ordered[(n - 1) // 2] + ordered[n // 2]) / 2)
 
 
 def candidates(
