@@ -18,6 +18,7 @@ the image), ``hough_e2e_corners`` (per view) and ``hough_e2e_time_s`` (per image
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from pathlib import Path
@@ -26,7 +27,6 @@ import cv2
 import numpy as np
 
 from detect.preprocess import read_grey
-from recon.design import TroughDesign
 from recon.detect_image import ImageDetection, detect_image
 from recon.no_prior import pose_without_prior
 from recon.transforms import Rigid3
@@ -46,31 +46,34 @@ GOOD_PX = 5.0
 WRONG_ID_PX = 5.0
 
 
-def _relabellings(design: TroughDesign) -> list[Rigid3]:
-    """Give the trough-frame motions that map the design's grid onto itself as a picture
-    shows it: whole-column shifts, with and without the half turn about the centre."""
-    y_mid = 0.5 * (design.y_edges_m[0, 0] + design.y_edges_m[-1, 1])
-    pitch = float(np.diff(design.y_edges_m[:, 0]).min()) if design.n_cols > 1 else 0.0
-    half = Rigid3(np.diag([-1.0, -1.0, 1.0]), np.array([0.0, 2.0 * y_mid, 0.0]))
-    shifts = [Rigid3(np.eye(3), np.array([0.0, k * pitch, 0.0])) for k in range(-3, 4)]
-    return [s * h for s in shifts for h in (Rigid3.identity(), half)]
-
-
 def _errors(scene, index: int, pose: Rigid3) -> tuple[float, float]:
-    """Give the median corner error as labelled and the least over the relabellings (px)."""
-    truth = corner_truth(scene, index)
-    seen = [j for j, t in enumerate(truth) if t["in_view"]]
-    uv_true = np.array([[truth[j]["u"], truth[j]["v"]] for j in seen])
-    corners = scene.design.corners_m().reshape(-1, 3)[seen]
-    out = []
-    for motion in _relabellings(scene.design):
-        cam = (pose * motion).apply(corners)
-        if np.any(cam[:, 2] <= 0):
-            out.append(np.inf)
+    """Give the median corner error as labelled and the least over the relabellings the
+    picture cannot tell apart (px): each true corner compared with the design corner the
+    pose's labelling calls it, ids half turned or not and shifted by whole columns (an
+    id shift, exact across module gaps, where a rigid shift is not)."""
+    design = scene.design
+    truth = [t for t in corner_truth(scene, index) if t["in_view"]]
+    ids = np.array([[t["row"], t["col"], t["corner"]] for t in truth])
+    uv_true = np.array([[t["u"], t["v"]] for t in truth])
+    corners = design.corners_m().reshape(-1, 3)
+    turned = np.stack(
+        [design.n_rows - 1 - ids[:, 0], design.n_cols - 1 - ids[:, 1], (ids[:, 2] + 2) % 4], 1
+    )
+    as_given, best = np.inf, np.inf
+    for labels, shift in itertools.product((ids, turned), range(-design.n_cols, design.n_cols)):
+        col = labels[:, 1] + shift
+        ok = (col >= 0) & (col < design.n_cols)
+        if ok.sum() < max(4, len(ids) // 2):
             continue
-        uv = scene.camera.project(cam)
-        out.append(float(np.median(np.linalg.norm(uv - uv_true, axis=1))))
-    return out[3 * 2], min(out)  # shift 0 without the half turn is the labelling as given
+        points = corners[(labels[ok, 0] * design.n_cols + col[ok]) * 4 + labels[ok, 2]]
+        cam = pose.apply(points)
+        if np.any(cam[:, 2] <= 0):
+            continue
+        err = float(np.median(np.linalg.norm(scene.camera.project(cam) - uv_true[ok], axis=1)))
+        best = min(best, err)
+        if labels is ids and shift == 0:
+            as_given = err
+    return as_given, best
 
 
 def _wrong_ids(scene, index: int, result: ImageDetection) -> int:
