@@ -21,7 +21,6 @@ from __future__ import annotations
 import itertools
 import logging
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -33,15 +32,12 @@ from recon.transforms import Rigid3
 from scenes.config import load_scene, preset_names
 from scenes.scene import build_scene, corner_truth, render_image
 
+# A sibling script: run as scripts/bench_hough.py or from scripts/bench.py, scripts/ is on
+# the path.
+from bench_detect import ROOT, VIEWS  # isort: skip
+
 log = logging.getLogger(__name__)
 
-ROOT = Path(__file__).resolve().parent.parent / "out" / "bench_detect"
-VIEWS = {
-    "small-fast": (0, 1, 2, 3),
-    "et150-orbit": (0, 3, 5, 7, 10, 13),
-    "et150-lawnmower": (0, 3, 4, 8, 12, 15),
-    "et150-hard": (0, 2, 5, 9, 12),
-}
 GOOD_PX = 5.0
 WRONG_ID_PX = 5.0
 
