@@ -47,6 +47,7 @@ class ImageResult:
     cached: bool = False
     note: str = ""  # what a user should know of an image that was used
     unreadable: bool = False  # the file could not be read or decoded
+    ids_by_convention: bool = False  # no prior: ids are this image's convention alone
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,7 @@ def detect_task(task: DetectTask) -> ImageResult:
             obs = _observations_of_csv(stored["observations"], name)
             return ImageResult(
                 name, obs, stored["skipped"], stored["seconds"], True, stored.get("note", ""),
-                stored.get("unreadable", False),
+                stored.get("unreadable", False), stored.get("ids_by_convention", False),
             )  # fmt: skip
         except (OSError, ValueError, KeyError):
             log.warning("%s: cached result unreadable, detecting again", name)
@@ -168,7 +169,10 @@ def detect_task(task: DetectTask) -> ImageResult:
         note = found.note
         if found.ids_by_convention:
             note = f"ids labelled within this image only, not across views ({found.note})"
-        result = ImageResult(name, found.observations, found.skipped, note=note)
+        result = ImageResult(
+            name, found.observations, found.skipped, note=note,
+            ids_by_convention=found.ids_by_convention,
+        )  # fmt: skip
         if found.ids_by_convention and not task.keep_convention_ids:
             # Ids that are a convention of one image (no prior: a half turn, or whole
             # columns) would join wrong tracks across views: the flight does without.
@@ -185,6 +189,7 @@ def detect_task(task: DetectTask) -> ImageResult:
             "seconds": seconds,
             "note": result.note,
             "unreadable": result.unreadable,
+            "ids_by_convention": result.ids_by_convention,
             "observations": result.observations.to_csv(),
         }
         write_atomic(cache, json.dumps(record))

@@ -126,7 +126,7 @@ def test_a_flight_leaves_out_ids_that_are_one_image_convention(tmp_path):
         config=config_for(scene), keep_convention_ids=True,
     )  # fmt: skip
     assert not kept.skipped and len(kept.observations) >= 20
-    assert "ids labelled within this image only" in kept.note
+    assert kept.ids_by_convention and "ids labelled within this image only" in kept.note
 
 
 def test_no_trough_gives_no_corners_and_a_reason(tmp_path):

@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         config=config, keep_convention_ids=True,
     )  # fmt: skip
     for result in results:
-        if result.note and not result.skipped and "within this image only" in result.note:
+        if result.ids_by_convention and not result.skipped:
             log.warning("%s: %s", result.image, result.note)
     if args.overlay:
         for path, result in zip(images, results, strict=True):
