@@ -10,16 +10,8 @@ from detect_fixtures import small_scene
 
 from detect.preprocess import edge_distance_map, grey_from_bytes
 from recon.camera import Camera
-from recon.coarse_pose import (
-    CoarseConfig,
-    _apart_px,
-    _DistanceMap,
-    _Model,
-    _refine,
-    _residual_jacobian,
-    _starts,
-    coarse_pose,
-)
+from recon.chamfer_fit import _DistanceMap, _Model, _refine, _residual_jacobian
+from recon.coarse_pose import CoarseConfig, _apart_px, _starts, coarse_pose
 from recon.column_check import column_pitch_m, shifted
 from recon.transforms import Rigid3
 from scenes.scene import render_image

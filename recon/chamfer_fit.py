@@ -1,0 +1,285 @@
+"""Chamfer fit of the design's edge points to an image's edge features, in six pose
+parameters (recon.coarse_pose's local stage).
+
+The model's points are projected with the lens, the capped distance map (and its slope)
+sampled at them, and the pose moved by Levenberg-Marquardt on the analytic Jacobian: the
+map's slope chained with the projection's, in a left-multiplied rotation vector and a
+translation.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from recon.camera import Camera
+from recon.design import TroughDesign
+from recon.predict import edge_points_world
+from recon.transforms import Rigid3
+
+
+@dataclass(frozen=True)
+class _Model:
+    """The chamfer model: points along the design's facet edges, and which run along the
+    trough axis (they are matched against along-axis image features only).
+
+    Attributes
+    ----------
+    points_m : (N, 3) ndarray
+        In the trough frame.
+    along : (N,) bool ndarray
+        On an edge along the axis (constant x); the others are on edges across it.
+    """
+
+    points_m: np.ndarray
+    along: np.ndarray
+
+    @classmethod
+    def of(cls, design: TroughDesign, per_edge: int) -> _Model:
+        """Give the model of ``design`` with ``per_edge`` points on every facet edge."""
+        points = edge_points_world(design, per_edge)
+        along = np.isclose(points[:, :1], design.x_edges_m.reshape(1, -1)).any(axis=1)
+        return cls(points, along)
+
+    def take(self, mask: np.ndarray) -> _Model:
+        """Give the model of the points where ``mask`` (N,) holds."""
+        return _Model(self.points_m[mask], self.along[mask])
+
+
+@dataclass(frozen=True)
+class _DistanceMap:
+    """The two capped distance maps: to along-axis features, and to the others.
+
+    Attributes
+    ----------
+    maps : (2, h, w) float32 ndarray
+        Distances (px), as from detect.preprocess.edge_distance_map.
+    """
+
+    maps: np.ndarray
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """Give the maps' (w, h) in pixels."""
+        return self.maps.shape[2], self.maps.shape[1]
+
+    def sample(self, uv_px: np.ndarray, along: np.ndarray, cap_px: float) -> np.ndarray:
+        """Give distance and gradient (px per px along u and v) at pixels ``uv_px`` (N, 2),
+        shape (N, 3), from the along-axis map where ``along`` (N,) holds; capped at
+        ``cap_px`` (no slope there), which points outside the picture pay."""
+        inside = _inside(uv_px, *self.size)
+        out = np.zeros((len(uv_px), 3), np.float64)
+        for k, mine in enumerate((along, ~along)):
+            pick = inside & mine
+            if not pick.any():
+                continue
+            # The point and its four neighbours a pixel away in one remap: central
+            # differences of the bilinear map, the slope the least squares sees. One
+            # channel at a time: OpenCV interpolates a single float channel exactly, and
+            # several on a 1/32 px grid.
+            uv = uv_px[pick].astype(np.float32)[None] + _NEIGHBOURS_PX[:, None]
+            d = cv2.remap(self.maps[k], uv[..., 0], uv[..., 1], cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+            out[pick] = np.stack([d[0], 0.5 * (d[1] - d[2]), 0.5 * (d[3] - d[4])], axis=1)
+        capped = ~inside | (out[:, 0] >= cap_px)
+        out[capped] = (cap_px, 0.0, 0.0)
+        return out
+
+
+# Offsets (px) of a point and its neighbours for the map's central differences.
+_NEIGHBOURS_PX = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], np.float32)
+
+
+def _inside(uv_px: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Tell which pixels (N, 2) fall in a (h, w) picture, shape (N,) bool."""
+    u, v = uv_px[:, 0], uv_px[:, 1]
+    return (u >= 0) & (v >= 0) & (u <= w - 1) & (v <= h - 1)
+
+
+@functools.lru_cache(maxsize=16)
+def _radius_limit(camera: Camera, reach: float) -> float:
+    # Undistorts the image border and solves for the fold: costly, and asked for at every
+    # residual evaluation (the roots alone were a twentieth of a hard image's detection).
+    return min(camera.max_normalised_radius() * 1.02 * reach, 0.95 * camera.fold_radius())
+
+
+def _project(camera: Camera, pose: Rigid3, points: np.ndarray, reach: float = 1.0) -> np.ndarray:
+    """Give the pixels of ``points`` (N, 3); far off (-1e6) outside ``reach`` x the view.
+
+    ``reach`` > 1 keeps points just beyond the picture (a search that moves the model must
+    see them) while staying clear of the radius where the lens model folds back.
+    """
+    return _project_cam(camera, pose.apply(points), reach)
+
+
+def _project_cam(camera: Camera, points_cam: np.ndarray, reach: float = 1.0) -> np.ndarray:
+    """Give the pixels (N, 2) of camera-frame points (N, 3), as :func:`_project`."""
+    z = points_cam[:, 2]
+    front = z > 1e-9
+    radius = np.hypot(points_cam[:, 0], points_cam[:, 1]) / np.where(front, z, 1.0)
+    ok = front & (radius <= _radius_limit(camera, reach))
+    uv = np.full((len(points_cam), 2), -1e6)
+    uv[ok] = camera.project(points_cam[ok])
+    return uv
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """Give the (3, 3) matrix of the cross product with ``v`` (3,)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _rotation(rotvec: np.ndarray) -> np.ndarray:
+    """Give the (3, 3) rotation of a rotation vector (rad), by Rodrigues' formula (a
+    tenth of scipy's cost, asked for at every residual evaluation)."""
+    theta = float(np.linalg.norm(rotvec))
+    k = _skew(rotvec)
+    if theta < 1e-8:
+        return np.eye(3) + k
+    return np.eye(3) + np.sin(theta) / theta * k + (1.0 - np.cos(theta)) / theta**2 * (k @ k)
+
+
+def _left_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """Give SO(3)'s left Jacobian (3, 3): exp(w + d) = exp(J d) exp(w) to first order."""
+    theta = float(np.linalg.norm(rotvec))
+    k = _skew(rotvec)
+    if theta < 1e-6:
+        return np.eye(3) + 0.5 * k
+    return (
+        np.eye(3)
+        + (1.0 - np.cos(theta)) / theta**2 * k
+        + (theta - np.sin(theta)) / theta**3 * (k @ k)
+    )
+
+
+def _residual_jacobian(
+    camera: Camera, points_cam: np.ndarray, along: np.ndarray, dmap: _DistanceMap,
+    cap_px: float, x: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Give the capped distances (N,) of camera-frame model points (N, 3) moved by the
+    update ``x`` (rotation vector, rad; translation, m; applied in the camera frame), and
+    their derivatives with respect to ``x``, shape (N, 6); ``along`` (N,) as _Model's.
+
+    Written out rather than through Camera.project: it runs a few hundred times per
+    image on a few hundred points, where numpy's per-call overhead is most of the cost.
+    """
+    turned = points_cam @ _rotation(x[:3]).T
+    moved = turned + x[3:]
+    z = moved[:, 2]
+    front = z > 1e-9
+    z = np.where(front, z, 1.0)
+    xy = moved[:, :2] / z[:, None]
+    # Points out of the lens model's reach are out of the picture (see _project).
+    seen = front & (np.hypot(xy[:, 0], xy[:, 1]) <= _radius_limit(camera, 1.0))
+    focal = np.array([camera.fx, camera.fy])
+    uv = camera.distort(xy) * focal + np.array([camera.cx, camera.cy])
+    uv[~seen] = -1e6
+    sampled = dmap.sample(uv, along, cap_px)
+    # Chain rule: map slope (px/px) . lens (px per normalised unit) . perspective division
+    # (per m) gives the slope against the point; a rotation d moves a point p by
+    # -[p]x J d, so its row is (p x g) J.
+    g = sampled[:, 1:] * focal
+    lens = camera._distort_jacobian(xy)
+    gx = g[:, 0] * lens[:, 0, 0] + g[:, 1] * lens[:, 1, 0]
+    gy = g[:, 0] * lens[:, 0, 1] + g[:, 1] * lens[:, 1, 1]
+    grad = np.stack([gx / z, gy / z, -(gx * xy[:, 0] + gy * xy[:, 1]) / z], axis=1)
+    grad[~seen] = 0.0
+    jac = np.empty((len(moved), 6))
+    p = turned
+    cross = np.stack(
+        [
+            p[:, 1] * grad[:, 2] - p[:, 2] * grad[:, 1],
+            p[:, 2] * grad[:, 0] - p[:, 0] * grad[:, 2],
+            p[:, 0] * grad[:, 1] - p[:, 1] * grad[:, 0],
+        ],
+        axis=1,
+    )
+    jac[:, :3] = cross @ _left_jacobian(x[:3])
+    jac[:, 3:] = grad
+    return sampled[:, 0], jac
+
+
+def _levenberg_marquardt(
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], scale: float,
+    iterations: int,
+) -> np.ndarray:  # fmt: skip
+    """Give the update (6,) that minimises the soft-L1 cost of ``evaluate``'s residuals.
+
+    ``evaluate(x)`` gives the residuals (N,) and their Jacobian (N, 6); ``scale`` is where
+    the loss turns from quadratic to linear (px). Each iteration reweights the normal
+    equations by the loss (iteratively reweighted least squares) and damps them on their
+    diagonal, so the units of rotation and translation need no scaling. scipy's
+    least_squares does the same at several times the overhead per step, for the few
+    hundred points here.
+    """
+
+    def cost(r: np.ndarray) -> float:
+        return float(np.sum(np.sqrt(1.0 + (r / scale) ** 2) - 1.0))
+
+    x = np.zeros(6)
+    r, jac = evaluate(x)
+    current = cost(r)
+    damping = 1e-3
+    for _ in range(iterations):
+        weight = 1.0 / np.sqrt(1.0 + (r / scale) ** 2)
+        normal = jac.T @ (weight[:, None] * jac)
+        gradient = jac.T @ (weight * r)
+        diagonal = np.diag(normal) + 1e-12
+        step = -np.linalg.solve(normal + damping * np.diag(diagonal), gradient)
+        r_new, jac_new = evaluate(x + step)
+        new = cost(r_new)
+        if new < current:
+            x, r, jac = x + step, r_new, jac_new
+            converged = current - new < 1e-6 * current
+            current = new
+            damping = max(damping / 3.0, 1e-7)
+            if converged:
+                break
+        else:
+            damping *= 4.0
+            if damping > 1e6:
+                break
+    return x
+
+
+def _refine(
+    camera: Camera, pose: Rigid3, model: _Model, dmap: _DistanceMap, cap_px: float,
+    iterations: int = 30,
+) -> tuple[Rigid3, float]:  # fmt: skip
+    """Give ``pose`` moved to bring the model onto the maps' features, with
+    :func:`_score`'s cost; the update's Jacobian is analytic (the map's slope chained
+    with the projection's)."""
+    # Only the points inside the picture at the start are fitted. Points that enter it
+    # later would pay less than the cap on any clutter, and the fit would shrink the
+    # model (raise the camera) to gather them; points far out of view cost time only.
+    inside = _inside(_project(camera, pose, model.points_m), *dmap.size)
+    fitted = model.take(inside) if inside.sum() >= 20 else model
+    points_cam = pose.apply(fitted.points_m)
+    x = _levenberg_marquardt(
+        lambda x: _residual_jacobian(camera, points_cam, fitted.along, dmap, cap_px, x),
+        cap_px / 6.0, iterations,
+    )  # fmt: skip
+    out = Rigid3.from_rotvec(x[:3], x[3:]) * pose
+    return out, _score(camera, out, model, dmap, cap_px)
+
+
+def _score(camera: Camera, pose: Rigid3, model: _Model, dmap: _DistanceMap, cap_px: float) -> float:
+    """Give the mean capped distance (px) of the model points inside the picture, the
+    along-axis and the other points weighed alike.
+
+    Points outside are not scored, as in the translation search, so poses that show
+    different parts of a long collector compare fairly.
+    """
+    uv = _project(camera, pose, model.points_m)
+    inside = _inside(uv, *dmap.size)
+    if inside.sum() < 20:
+        return float("inf")
+    along = model.along[inside]
+    dist = dmap.sample(uv[inside], along, cap_px)[:, 0]
+    # Each kind of edge counts half: clutter along the axis holds the along-axis points
+    # of any pose on the mirror, and they outnumber the others.
+    means = [float(np.mean(dist[mine])) for mine in (along, ~along) if mine.any()]
+    return float(np.mean(means))
