@@ -326,3 +326,16 @@ def test_demo_runs_end_to_end_on_a_small_scene(tmp_path):
     assert summary["pixels"]["matched"] > 30
     assert summary["pixels"]["median_px"] < 0.5
     assert (tmp_path / "result" / "report.html").is_file()
+
+
+def test_the_cache_key_covers_every_recon_module_the_detector_imports():
+    # A detector module left out of the key would let a changed detector reuse old results.
+    import subprocess
+    import sys
+
+    from recon.job import _DETECTOR_MODULES
+
+    code = "import recon.detect_image, sys; print(' '.join(m for m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    imported = {m.split(".", 1)[1] for m in out.stdout.split() if m.startswith("recon.")}
+    assert imported <= set(_DETECTOR_MODULES), sorted(imported - set(_DETECTOR_MODULES))
