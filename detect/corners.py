@@ -52,6 +52,11 @@ class CornerQuery:
     def __len__(self) -> int:
         return len(self.uv_px)
 
+    def edge_directions(self) -> np.ndarray:
+        """Give each corner's two edges' unit directions away from it, shape (N, 2, 2)."""
+        along = self.edge_uv_px[:, :, -1, :] - self.edge_uv_px[:, :, 0, :]
+        return along / np.maximum(np.linalg.norm(along, axis=-1, keepdims=True), 1e-9)
+
     def subset(self, index: np.ndarray) -> CornerQuery:
         """Give the corners ``index`` (bool mask or integer indices) alone."""
         return CornerQuery(
@@ -188,7 +193,7 @@ def _tangents(query: CornerQuery) -> np.ndarray:
     from the corner."""
     normal = query.edge_normal
     tangent = np.stack([-normal[..., 1], normal[..., 0]], axis=-1)
-    away = query.edge_uv_px[:, :, -1:, :] - query.edge_uv_px[:, :, :1, :]
+    away = query.edge_directions()[:, :, None, :]
     sign = np.where((tangent * away).sum(axis=-1, keepdims=True) < 0, -1.0, 1.0)
     return tangent * sign
 
@@ -284,8 +289,7 @@ def refine_corners(
     edge_ok = (n_in >= config.min_inliers) & (share >= config.min_inlier_share)
 
     normal = query.edge_normal[:, :, 0, :]  # (N, 2, 2) at the sample nearest the corner
-    tangent = query.edge_uv_px[:, :, -1, :] - query.edge_uv_px[:, :, 0, :]
-    tangent /= np.maximum(np.linalg.norm(tangent, axis=-1, keepdims=True), 1e-9)
+    tangent = query.edge_directions()
     point = query.uv_px[:, None, :] + a[..., None] * normal  # on each corrected edge at t=0
     direction = tangent + b[..., None] * normal
     # P0 + alpha D0 = P1 + beta D1: a 2 x 2 solve per corner.

@@ -176,16 +176,16 @@ def _put(
 
 def _second_look(
     grey: GreyImage, camera: Camera, design: TroughDesign, pose: Rigid3, pred: Prediction,
-    meas: CornerMeasurements, agreement: np.ndarray, noise: float, config: DetectConfig,
+    meas: CornerMeasurements, reproj: np.ndarray, agreement: np.ndarray, noise: float,
+    config: DetectConfig,
 ) -> tuple[CornerMeasurements, np.ndarray]:  # fmt: skip
     """Give the corners measured again in a narrow window about the final pose's
-    reprojection, moved by their facet's shift where the facet's other corners tell it,
-    where the first measurement disagreed with it or found nothing."""
+    reprojection ``reproj`` (N, 2), moved by their facet's shift where the facet's other
+    corners tell it, where the first measurement disagreed with it or found nothing."""
     again = np.flatnonzero(~meas.found | (agreement > config.max_agreement_px))
     pred2 = predict(camera, design, pose, config.predict)
     if not len(again) or len(pred2) != len(pred) or not np.array_equal(pred2.ids, pred.ids):
         return meas, agreement
-    reproj = camera.project_world(pred.points_world, pose)
     usable = meas.found & (agreement <= config.facet_usable_px)
     shift = facet_shift_px(pred.ids[:, :2], meas.uv_px - reproj, usable)[again]
     shift = np.nan_to_num(shift)  # no word from the facet: the pose's reprojection
@@ -384,7 +384,7 @@ def _finish(
         # After the grid is confirmed, not before: a window about the pose's reprojection
         # agrees with the pose by construction, and must not vote for the ids.
         meas, agreement = _second_look(
-            grey, camera, design, pose, pred, meas, agreement, noise, config
+            grey, camera, design, pose, pred, meas, reproj, agreement, noise, config
         )
     # Agreement with the pose, less the shift of the corner's own facet: a canted facet
     # is the finding, not a misread (detect.confidence.facet_agreement_px).

@@ -53,9 +53,7 @@ def contour_pass(
     pred = predict(camera, design, pose, predict_config)
     q = pred.query
     # Into the facet: the sum of the two edges' directions away from the corner.
-    along = q.edge_uv_px[:, :, -1, :] - q.edge_uv_px[:, :, 0, :]
-    along /= np.maximum(np.linalg.norm(along, axis=-1, keepdims=True), 1e-9)
-    into = along.sum(axis=1)
+    into = q.edge_directions().sum(axis=1)
     into /= np.maximum(np.linalg.norm(into, axis=-1, keepdims=True), 1e-9)
     half = q.edge_t_px[:, :, -1].min(axis=1)  # the farthest profile: a share of the facet
     uv, found = contour_corners(image, q.uv_px, into, half, contour_config)
