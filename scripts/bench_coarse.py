@@ -23,11 +23,11 @@ from recon.coarse_pose import CoarseConfig, coarse_pose
 from recon.column_check import column_pitch_m, shifted
 from recon.transforms import Rigid3
 from scenes.config import load_scene, preset_names
-from scenes.scene import build_scene, render_image
+from scenes.scene import build_scene
 
 # A sibling script: run as scripts/bench_coarse.py or from scripts/bench.py, scripts/ is on
 # the path.
-from bench_detect import ROOT, VIEWS  # isort: skip
+from bench_detect import VIEWS, cached_view  # isort: skip
 
 log = logging.getLogger(__name__)
 
@@ -72,10 +72,7 @@ def bench_preset(name: str, coarse: CoarseConfig | None = None) -> list[dict]:
     pitch = column_pitch_m(scene.design)
     rows = []
     for i in VIEWS.get(name, (0,)):
-        path = ROOT / name / scene.image_names[i]
-        if not path.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(render_image(scene, i))
+        path = cached_view(scene, name, i)
         grey = read_grey(path)
         prior = scene.prior_cam_from_world[i]
         t0 = time.perf_counter()

@@ -30,16 +30,22 @@ VIEWS = {
 }
 
 
+def cached_view(scene, preset: str, index: int) -> Path:
+    """Give the path of view ``index`` of ``preset`` in ROOT, rendering it the first time."""
+    path = ROOT / preset / scene.image_names[index]
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(render_image(scene, index))
+    return path
+
+
 def _bench_preset(name: str) -> dict:
     config, folder = load_scene(name)
     scene = build_scene(config, folder)
     views = VIEWS.get(name, (0,))
     errs, found, visible, wrong, ratios, skipped = [], 0, 0, 0, [], []
     for i in views:
-        path = ROOT / name / scene.image_names[i]
-        if not path.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(render_image(scene, i))
+        path = cached_view(scene, name, i)
         t0 = time.perf_counter()
         cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         t_read = time.perf_counter() - t0

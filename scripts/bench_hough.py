@@ -30,11 +30,11 @@ from recon.detect_image import ImageDetection, detect_image
 from recon.no_prior import pose_without_prior
 from recon.transforms import Rigid3
 from scenes.config import load_scene, preset_names
-from scenes.scene import build_scene, corner_truth, render_image
+from scenes.scene import build_scene, corner_truth
 
 # A sibling script: run as scripts/bench_hough.py or from scripts/bench.py, scripts/ is on
 # the path.
-from bench_detect import ROOT, VIEWS  # isort: skip
+from bench_detect import VIEWS, cached_view  # isort: skip
 
 log = logging.getLogger(__name__)
 
@@ -109,10 +109,7 @@ def _bench_preset(name: str) -> dict:
     e2e_views, e2e_wrong, e2e_corners, e2e_times = 0, 0, [], []
     views = VIEWS.get(name, (0,))
     for i in views:
-        path = ROOT / name / scene.image_names[i]
-        if not path.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(render_image(scene, i))
+        path = cached_view(scene, name, i)
         t0 = time.perf_counter()
         grey = read_grey(path)
         result = pose_without_prior(grey, scene.camera, scene.design)

@@ -23,10 +23,10 @@ import recon.detect_image as detect_image_module
 from detect.confidence import ConfidenceConfig, evidence, weights
 from recon.detect_image import DetectConfig, detect_image
 from scenes.config import load_scene
-from scenes.scene import build_scene, corner_truth, render_image
+from scenes.scene import build_scene, corner_truth
 
 # A sibling script: run as scripts/fit_confidence.py, scripts/ is on the path.
-from bench_detect import ROOT, VIEWS  # isort: skip
+from bench_detect import VIEWS, cached_view  # isort: skip
 
 log = logging.getLogger(__name__)
 
@@ -38,10 +38,7 @@ def _samples(preset: str, view: int, config: DetectConfig) -> tuple[np.ndarray, 
     within 0.5 px of its truth (N,)."""
     scene_config, folder = load_scene(preset)
     scene = build_scene(scene_config, folder)
-    path = ROOT / preset / scene.image_names[view]
-    if not path.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(render_image(scene, view))
+    path = cached_view(scene, preset, view)
     captured = []
     original = detect_image_module.corner_confidence
 
