@@ -23,7 +23,7 @@ class PredictConfig:
     samples_per_edge: int = 10  # profiles per facet edge
     edge_reach_px: float = 60.0  # farthest profile from the corner (full resolution)
     edge_share: float = 0.35  # ... and at most this share of the edge
-    clear_of_gap_px: float = 3.0  # first profile beyond the crossing gap
+    clear_of_gap_px: float = 3.0  # first profile this far from the corner (px)
     border_px: float = 12.0  # corners nearer the image border are not predicted
     receiver_margin_px: float = 4.0  # corners this near the receiver's outline are hidden
 
@@ -191,9 +191,11 @@ def predict(
     length_px = np.linalg.norm(uv_ends[:, :, 1] - uv_ends[:, :, 0], axis=-1)  # (n, 2)
     depth = pts_cam.reshape(-1, 2, 2, 3)[sel, 0, 0, 2]
     px_per_m = camera.fx / depth
-    gap_px = gaps_m[sel] * px_per_m[:, None]
-    # Edge 0's profiles start beyond the gap crossing it at the corner (edge 1's gap).
-    t0 = np.stack([gap_px[:, 1], gap_px[:, 0]], axis=1) + config.clear_of_gap_px
+    # The gap crossing an edge at the corner lies beyond the corner, outside the facet, so
+    # the first profile needs only to clear its blur. (Starting beyond the gap's width
+    # squeezed the edges at a module's end, where the gap is 0.5 m, into 4 px a hundred
+    # pixels from the corner: 4 px corner sigmas and 7 % of lawnmower's corners lost.)
+    t0 = np.full((len(sel), 2), config.clear_of_gap_px)
     t1 = np.minimum(config.edge_share * length_px, config.edge_reach_px)
     t1 = np.maximum(t1, t0 + 4.0)
     share = np.linspace(0.0, 1.0, k)
