@@ -71,9 +71,16 @@ class CornerConfig:
 
     profile: ProfileConfig = field(default_factory=ProfileConfig)
     edge_fit: EdgeFitConfig = field(default_factory=EdgeFitConfig)
-    min_inlier_share: float = 0.5  # of an edge's profiles, for the edge to count
+    # Of an edge's profiles, for the edge to count: a gap lit between its facets' levels
+    # may show for only its first 40 % from the corner (orbit's outer rim; 0.5 lost 1.3 %
+    # of its corners, and no wrong one came in at 0.3).
+    min_inlier_share: float = 0.4
     min_inliers: int = 4  # profiles per edge, at least
-    min_contrast_sigma: float = 4.0  # gap depth or step height in units of image noise
+    # Gap depth or step height in units of the image's pixel noise. The profiles average
+    # a strip of several, so their own noise is lower: 4 lost faint outer edges against
+    # the ground and gaps in shade (et150-hard recall 27 % against 41 % at 2.5, with
+    # orbit's and lawnmower's accuracy unchanged).
+    min_contrast_sigma: float = 2.5
     outlier_sigma: float = 3.0  # robust rejection of single profiles
     min_scale_px: float = 0.15  # floor of the robust scale (quantisation, JPEG)
 
