@@ -260,9 +260,12 @@ def _from_prior(
             break
     if isinstance(fine, str):
         return fine
+    # Labellings are scored on whole edges: an edge cut by the border shows less of itself
+    # under one labelling than another by where the border falls, not by the ids.
+    whole_edges = replace(config.predict, border_edge_min_px=0.0)
     verdict = column_verdict(
         grey.full, camera, design, fine[0], prior, config.prior_sigma_m, noise, config.columns,
-        config.predict, quick(config.corners),
+        whole_edges, quick(config.corners),
     )  # fmt: skip
     if verdict.ambiguous:
         return verdict.message

@@ -25,6 +25,9 @@ class PredictConfig:
     edge_share: float = 0.35  # ... and at most this share of the edge
     clear_of_gap_px: float = 3.0  # first profile this far from the corner (px)
     border_px: float = 12.0  # corners nearer the image border are not predicted
+    # An edge running out of the picture is sampled as far as it stays in, and its corner
+    # kept if this much (px) of each edge is left; 0: the whole edge must be in.
+    border_edge_min_px: float = 15.0
     receiver_margin_px: float = 4.0  # corners this near the receiver's outline are hidden
 
 
@@ -176,7 +179,7 @@ def predict(
     k = config.samples_per_edge
     # A first pass with coarse fractions gives each edge's length in pixels.
     base = np.linspace(0.0, 1.0, 2)
-    ids, corners, pts, _, gaps_m = corner_edges_world(design, base)
+    ids, corners, pts, _, _ = corner_edges_world(design, base)
     pts_cam = cam_from_world.apply(pts.reshape(-1, 3))
     centre = cam_from_world.centre()
     ok = camera.in_field_of_view(pts_cam).reshape(-1, 2, 2).all(axis=(1, 2))
@@ -200,9 +203,55 @@ def predict(
     t1 = np.maximum(t1, t0 + 4.0)
     share = np.linspace(0.0, 1.0, k)
     frac = (t0[..., None] + share * (t1 - t0)[..., None]) / np.maximum(length_px[..., None], 1)
+    edges = _edge_samples(camera, design, cam_from_world, sel, frac)
+    border = config.border_px
+    inside = camera.in_image(np.nan_to_num(edges.uv.reshape(-1, 2), nan=-1e9), border)
+    inside = inside.reshape(len(sel), 2, k)
+    if config.border_edge_min_px > 0:
+        # An edge running out of the picture is sampled only as far as it stays in: the
+        # corners of a facet cut by the image border are measured from what is left.
+        cut = inside[..., 0] & ~inside.all(axis=-1)  # (n, 2)
+        last = np.argmin(inside, axis=-1) - 1  # last sample in before the first out
+        t1_cut = t0 + (t1 - t0) * np.maximum(last, 0) / (k - 1)
+        usable = ~cut | (t1_cut - t0 >= config.border_edge_min_px)
+        t1 = np.where(cut, t1_cut, t1)
+        again = np.flatnonzero(cut.any(axis=1) & usable.all(axis=1))
+        if len(again):
+            frac[again] = (t0[again, :, None] + share * (t1 - t0)[again, :, None]) / np.maximum(
+                length_px[again, :, None], 1
+            )
+            edges = _edge_samples(camera, design, cam_from_world, sel, frac)
+            inside = camera.in_image(np.nan_to_num(edges.uv.reshape(-1, 2), nan=-1e9), border)
+            inside = inside.reshape(len(sel), 2, k)
+    uv, normal, t_px, gap_k = edges.uv, edges.normal, edges.t_px, edges.gap_px
+    keep = edges.visible & camera.in_image(np.nan_to_num(edges.uv_corner, nan=-1e9), border)
+    keep &= inside.all(axis=(1, 2))
+    margin_m = config.receiver_margin_px / px_per_m
+    keep &= ~_behind_receiver(design, corners[sel], centre, margin_m)
+    query = CornerQuery(edges.uv_corner[keep], uv[keep], normal[keep], t_px[keep], gap_k[keep])
+    return Prediction(ids[sel][keep], corners[sel][keep], query)
 
-    # Per-corner fractions: rebuild edge points corner by corner (vectorised over k).
-    _, _, unit_pts, unit_out, _ = corner_edges_world(design, np.array([0.0, 1.0]))
+
+@dataclass(frozen=True)
+class _EdgeSamples:
+    """Projected corners and edge samples of the corners ``sel`` (n of them)."""
+
+    uv_corner: np.ndarray  # (n, 2), NaN where not visible
+    uv: np.ndarray  # (n, 2, k, 2)
+    normal: np.ndarray  # (n, 2, k, 2) unit, out of the facet
+    t_px: np.ndarray  # (n, 2, k) distance from the corner
+    gap_px: np.ndarray  # (n, 2, k) gap width beyond the edge; 0 where no facet is beyond
+    visible: np.ndarray  # (n,) every point in the field of view
+
+
+def _edge_samples(
+    camera: Camera, design: TroughDesign, cam_from_world: Rigid3, sel: np.ndarray,
+    frac: np.ndarray,
+) -> _EdgeSamples:  # fmt: skip
+    """Give the corners ``sel`` and their edges sampled at ``frac`` (n, 2, k) shares of
+    each edge, projected with the lens, with the image normals and gap widths."""
+    n, _, k = frac.shape
+    _, corners, unit_pts, unit_out, gaps_m = corner_edges_world(design, np.array([0.0, 1.0]))
     start, end = unit_pts[sel, :, 0], unit_pts[sel, :, 1]  # (n, 2, 3)
     edge_pts = start[:, :, None] + frac[..., None] * (end - start)[:, :, None]
     edge_pts[:, 1, :, 2] = design.surface_z(edge_pts[:, 1, :, 0])  # edge 1 follows the parabola
@@ -212,7 +261,6 @@ def predict(
     out_pts[:, 0, :, 2] = design.surface_z(out_pts[:, 0, :, 0])
     out_pts[:, 1, :, 1] += shift[:, 1, 1][:, None]
 
-    n = len(sel)
     cam_pts = cam_from_world.apply(edge_pts.reshape(-1, 3))
     cam_out = cam_from_world.apply(out_pts.reshape(-1, 3))
     cam_corner = cam_from_world.apply(corners[sel])
@@ -236,16 +284,7 @@ def predict(
     normal *= np.where(side < 0, -1.0, 1.0)[..., None]
     gap_k = np.where(gaps_m[sel][:, :, None] > 0, np.abs(side), 0.0)
     t_px = np.linalg.norm(uv - uv_c[:, None, None, :], axis=-1)
-
-    border = config.border_px
-    keep = visible & camera.in_image(np.nan_to_num(uv_c, nan=-1e9), border)
-    keep &= (
-        camera.in_image(np.nan_to_num(uv.reshape(-1, 2), nan=-1e9), border).reshape(n, -1).all(1)
-    )
-    margin_m = config.receiver_margin_px / px_per_m
-    keep &= ~_behind_receiver(design, corners[sel], centre, margin_m)
-    query = CornerQuery(uv_c[keep], uv[keep], normal[keep], t_px[keep], gap_k[keep])
-    return Prediction(ids[sel][keep], corners[sel][keep], query)
+    return _EdgeSamples(uv_c, uv, normal, t_px, gap_k, visible)
 
 
 def _empty(k: int) -> Prediction:

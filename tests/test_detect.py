@@ -61,6 +61,33 @@ def test_column_check_undoes_a_whole_column_shift(tmp_path, columns):
     assert all(true_score > v for k, v in verdict.scores.items() if k != -columns)
 
 
+@pytest.mark.parametrize(
+    ("conditions", "low", "high"),
+    [({}, 0.0, 0.1), ({"noise": 0.03, "shot_noise": 0.03}, 0.01, 0.3)],
+    ids=["clean", "noisy"],
+)
+def test_facets_cut_by_the_image_border_are_measured(tmp_path, conditions, low, high):
+    # The principal point 60 px from the left edge puts a third of the trough out of the
+    # picture: the facets the border cuts are measured from the part of their edges left.
+    scene = small_scene(camera={"cx": 60.0}, **conditions)
+    path = tmp_path / scene.image_names[1]
+    path.write_bytes(render_image(scene, 1))
+    config = config_for(scene)
+    whole = replace(config, predict=replace(config.predict, border_edge_min_px=0.0))
+    found = {}
+    for name, c in (("cut", config), ("whole", whole)):
+        result = detect_image(
+            path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[1], c
+        )
+        assert not result.skipped, result.skipped
+        found[name] = score(scene, 1, result.observations)
+        assert found[name]["wrong"] == 0
+    assert len(found["cut"]["errs"]) >= len(found["whole"]["errs"]) + 2
+    errs = found["cut"]["errs"]
+    assert errs.max() < 4 * high
+    assert low <= np.median(errs) < high
+
+
 def test_one_confidence_threshold_sets_what_is_reported():
     scene = small_scene(noise=0.1, shot_noise=0.05, blur_px=2.0)
     grey = grey_from_bytes(render_image(scene, 0), "view 0")
