@@ -14,7 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from detect.edge_fit import EdgeFitConfig, fit_edge_models, linear_lut, sample_linear
+from detect.edge_fit import (
+    EdgeFitConfig,
+    fit_window,
+    fit_window_profiles,
+    linear_lut,
+    sample_linear,
+)
 from detect.subpixel import (
     EdgeOffsets,
     ProfileConfig,
@@ -150,14 +156,18 @@ def measure_edges(
         offset[narrow], contrast[narrow], valid[narrow] = res.offset_px, res.contrast, res.valid
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
-            lin = _strip_mean(sample_linear, image, centres[narrow], normals[narrow], sf, lut)
             # A gap lit between its two facets' levels (a staircase: sunlit ground or the
             # frame below) has no dark line, and its deficit centroid is lost; the fit
             # then starts from the prediction, which is good to a fraction of a pixel by
             # the last pass.
             start = np.where(res.valid, res.offset_px, 0.0)
             g = gaps[narrow]
-            fit = fit_edge_models(lin, sf, start, start + g, None, fit_config)
+            # Only the samples the fit uses are read (about half the profile).
+            window = fit_window(sf, start, start + g, None, fit_config)
+            lin = _strip_mean(
+                sample_linear, image, centres[narrow], normals[narrow], sf[window.index], lut
+            )
+            fit = fit_window_profiles(lin, sf, window, start, start + g, fit_config)
             offset[narrow] = np.where(fit.ok, fit.edge_px, res.offset_px)
             rescued = ~res.valid & fit.ok & (np.abs(fit.edge_px) <= search_px)
             valid[narrow] |= rescued
@@ -173,12 +183,15 @@ def measure_edges(
         offset[step], contrast[step], valid[step] = res.offset_px, res.contrast, res.valid
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
-            lin = _strip_mean(sample_linear, image, centres[step], normals[step], sf, lut)
             g = gaps[step]
             reach_out = np.where(
                 g > 0, np.clip(g - 2.5, 1.5, fit_config.window_px), fit_config.window_px
             )
-            fit = fit_edge_models(lin, sf, res.offset_px, None, reach_out, fit_config)
+            window = fit_window(sf, res.offset_px, None, reach_out, fit_config)
+            lin = _strip_mean(
+                sample_linear, image, centres[step], normals[step], sf[window.index], lut
+            )
+            fit = fit_window_profiles(lin, sf, window, res.offset_px, None, fit_config)
             offset[step] = np.where(fit.ok, fit.edge_px, res.offset_px)
     return EdgeOffsets(offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape))
 
@@ -208,10 +221,13 @@ def _tangents(query: CornerQuery) -> np.ndarray:
 def _strip_mean(sampler, image: np.ndarray, centres: np.ndarray, normals: np.ndarray,
                 s_px: np.ndarray, *args) -> np.ndarray:  # fmt: skip
     """Give ``sampler``'s profiles (M, S) at ``centres`` (M, 2) or the mean over the strips
-    of parallel profiles at ``centres`` (M, L, 2); NaN where any sample is outside."""
+    of parallel profiles at ``centres`` (M, L, 2); NaN where any sample is outside.
+    ``s_px`` is (S,), or (M, S) for samples of each profile's own."""
     if centres.ndim == 2:
         return sampler(image, centres, normals, s_px, *args)
     m, lines = centres.shape[:2]
+    if s_px.ndim == 2:
+        s_px = np.repeat(s_px, lines, axis=0)
     prof = sampler(image, centres.reshape(-1, 2), normals.reshape(-1, 2), s_px, *args)
     return prof.reshape(m, lines, -1).mean(axis=1)
 

@@ -101,7 +101,8 @@ def sample_linear(
     ----------
     image : (H, W) uint8 ndarray
     centre_uv_px, normal : (M, 2) ndarray
-    s_px : (S,) ndarray
+    s_px : (S,) or (M, S) ndarray
+        Shared by every profile, or each profile's own.
     lut : (256,) ndarray
 
     Returns
@@ -109,41 +110,148 @@ def sample_linear(
     (M, S) float64 ndarray
         NaN where a sample falls outside the image.
     """
-    pts = centre_uv_px[:, None, :] + s_px[None, :, None] * normal[:, None, :]
     h, w = image.shape[:2]
-    x, y = pts[..., 0], pts[..., 1]
+    s_px = np.atleast_2d(s_px)  # (1, S) or (M, S)
+    x = centre_uv_px[:, 0:1] + s_px * normal[:, 0:1]
+    y = centre_uv_px[:, 1:2] + s_px * normal[:, 1:2]
     inside = (x >= 0) & (y >= 0) & (x <= w - 1) & (y <= h - 1)
     x0 = np.clip(np.floor(x), 0, w - 2).astype(np.intp)
     y0 = np.clip(np.floor(y), 0, h - 2).astype(np.intp)
     fx, fy = np.clip(x - x0, 0, 1), np.clip(y - y0, 0, 1)
-    v00 = lut[image[y0, x0]]
-    v01 = lut[image[y0, x0 + 1]]
-    v10 = lut[image[y0 + 1, x0]]
-    v11 = lut[image[y0 + 1, x0 + 1]]
+    # Flat indices: one gather per neighbour, several times quicker than image[y, x].
+    flat = image.reshape(-1)
+    i00 = y0 * w + x0
+    v00 = lut[flat[i00]]
+    v01 = lut[flat[i00 + 1]]
+    v10 = lut[flat[i00 + w]]
+    v11 = lut[flat[i00 + (w + 1)]]
     out = (v00 * (1 - fx) + v01 * fx) * (1 - fy) + (v10 * (1 - fx) + v11 * fx) * fy
     return np.where(inside, out, np.nan)
 
 
-def _basis(s: np.ndarray, theta: np.ndarray, two: bool) -> np.ndarray:
-    """Give the model's basis functions, (M, S, 3) for a gap, (M, S, 2) for a step."""
+@dataclass(frozen=True)
+class _Step:
+    """A blurred unit step at the samples (M, W): its value, the normal density there and
+    the standardised distance ``u = (s - centre) / sigma``."""
+
+    phi: np.ndarray
+    pdf: np.ndarray
+    u: np.ndarray
+
+    @classmethod
+    def at(cls, s: np.ndarray, centre: np.ndarray, sigma: np.ndarray) -> _Step:
+        """Give the step at ``centre`` (M, 1) of blur ``sigma`` (M, 1) at ``s`` (M, W)."""
+        u = (s - centre) / sigma
+        phi = 0.5 * (1.0 + erf((s - centre) / (np.sqrt(2.0) * sigma)))
+        return cls(phi, np.exp(-0.5 * u * u) * (1.0 / np.sqrt(2.0 * np.pi)), u)
+
+    def shifted(self, a: np.ndarray) -> np.ndarray:
+        """Give the step at ``u - a`` for small ``a`` ((M, 1) or (M, W), below 0.06).
+
+        The fit's finite differences move an edge or the blur by 1e-3; a Taylor series
+        to fourth order gives the moved step to 1e-13 for the blurs a fit keeps (0.2 px
+        and more; 3e-12 at 0.05 px) at a fraction of erf's cost, so the differences are
+        those of erf itself (tests/test_detect_units.py).
+        """
+        u = self.u
+        u2 = u * u
+        series = 1.0 + a * (0.5 * u + a * ((u2 - 1.0) / 6.0 + a * (u2 * u - 3.0 * u) / 24.0))
+        return self.phi - a * self.pdf * series
+
+
+def _basis(phi1: np.ndarray, phi2: np.ndarray | None) -> np.ndarray:
+    """Give the model's basis functions (M, P, W) from the edges' steps (M, W): this facet
+    and beyond (P = 2, a step), or this facet, the gap and the next facet (P = 3)."""
+    p = 2 if phi2 is None else 3
+    out = np.empty((phi1.shape[0], p, phi1.shape[1]))
+    out[:, 0] = 1.0 - phi1
+    if phi2 is None:
+        out[:, 1] = phi1
+    else:
+        np.subtract(phi1, phi2, out=out[:, 1])
+        out[:, 2] = phi2
+    return out
+
+
+def _residual(y: np.ndarray, w: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give the weighted residuals (M, W) of ``y`` (M, W) after the linear least-squares
+    levels (M, P) on ``basis`` (M, P, W), and those levels."""
+    bw = basis * w[:, None, :]
+    normal = bw @ basis.transpose(0, 2, 1) + 1e-9 * np.eye(basis.shape[1])
+    rhs = bw @ y[..., None]
+    coef = np.linalg.solve(normal, rhs)
+    return ((coef.transpose(0, 2, 1) @ basis)[:, 0] - y) * np.sqrt(w), coef[..., 0]
+
+
+def _residuals(
+    y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, two: bool, step: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Give the residuals (M, W) at ``theta`` (M, T) and their forward differences along
+    each parameter, (M, W, T), for moves of ``step``.
+
+    theta holds (edge, log sigma) for a step, (edge, width, log sigma) for a gap. The
+    steps at the moved parameters come from the Taylor series of the steps at ``theta``;
+    the levels are solved again at each.
+    """
     sigma = np.exp(theta[:, -1])[:, None]
-    phi1 = 0.5 * (1.0 + erf((s - theta[:, 0:1]) / (np.sqrt(2.0) * sigma)))
-    if not two:
-        return np.stack([1.0 - phi1, phi1], axis=-1)
-    far = theta[:, 0:1] + theta[:, 1:2]  # a gap is parametrised by its edge and width
-    phi2 = 0.5 * (1.0 + erf((s - far) / (np.sqrt(2.0) * sigma)))
-    return np.stack([1.0 - phi1, phi1 - phi2, phi2], axis=-1)
+    near = _Step.at(s, theta[:, 0:1], sigma)
+    far = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma) if two else None
+    r0, _ = _residual(y, w, _basis(near.phi, far.phi if two else None))
+    # The edge moves both steps; the width moves the far one; the blur scales u.
+    a_edge = step / sigma
+    shrink = 1.0 - np.exp(-step)
+    moved = [(near.shifted(a_edge), far.shifted(a_edge) if two else None)]
+    if two:
+        moved.append((near.phi, far.shifted(a_edge)))
+    moved.append((near.shifted(near.u * shrink), far.shifted(far.u * shrink) if two else None))
+    jac = np.empty((*r0.shape, theta.shape[1]))
+    for k, (phi1, phi2) in enumerate(moved):
+        jac[..., k] = (_residual(y, w, _basis(phi1, phi2))[0] - r0) / step
+    return r0, jac
 
 
-def _residual(y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, two: bool):
-    basis = _basis(s, theta, two)
-    bw = basis * w[..., None]
-    # Batched matmul, not einsum: the same sums, several times quicker on (M, S, 3).
-    bw_t = bw.transpose(0, 2, 1)
-    normal = bw_t @ basis + 1e-9 * np.eye(basis.shape[-1])
-    rhs = bw_t @ y[..., None]
-    coef = np.linalg.solve(normal, rhs)[..., 0]
-    return ((basis @ coef[..., None])[..., 0] - y) * np.sqrt(w), coef
+@dataclass(frozen=True)
+class FitWindow:
+    """The samples of each profile that take part in its fit: from ``window_px`` inside
+    the edge to ``window_px`` beyond the gap's far edge (a gap) or ``reach_out_px`` beyond
+    the edge (a step).
+
+    Only these take part, gathered into a dense block: a third to a half of the profile
+    (the samples outside weigh 0 and add nothing), and only these need sampling.
+
+    Attributes
+    ----------
+    index : (M, W) int ndarray
+        Into the profile's samples ``s_px`` (S,); rows with fewer samples in their window
+        than the longest repeat their last index.
+    inside : (M, W) bool ndarray
+        Which of them lie in the window.
+    """
+
+    index: np.ndarray
+    inside: np.ndarray
+
+
+def fit_window(
+    s_px: np.ndarray,
+    edge0_px: np.ndarray,
+    far0_px: np.ndarray | None,
+    reach_out_px: np.ndarray | None = None,
+    config: EdgeFitConfig = EdgeFitConfig(),
+) -> FitWindow:
+    """Give the samples of ``s_px`` (S,, ascending) each profile's fit uses; the other
+    arguments as :func:`fit_edge_models`'s."""
+    if far0_px is not None:
+        outer = far0_px + config.window_px
+    else:
+        reach = config.window_px if reach_out_px is None else reach_out_px
+        outer = edge0_px + reach
+    first = np.searchsorted(s_px, edge0_px - config.window_px, side="left")
+    count = np.searchsorted(s_px, outer, side="right") - first
+    width = max(int(count.max()) if len(count) else 0, 1)
+    offsets = np.arange(width)
+    index = np.minimum(first[:, None] + offsets[None, :], len(s_px) - 1)
+    return FitWindow(index, offsets[None, :] < count[:, None])
 
 
 def fit_edge_models(
@@ -169,17 +277,28 @@ def fit_edge_models(
         For steps: how far beyond the edge samples take part (less than a wide gap's
         width, so the next facet stays out); ``window_px`` when not given.
     """
+    window = fit_window(s_px, edge0_px, far0_px, reach_out_px, config)
+    inside = np.take_along_axis(np.asarray(profiles), window.index, axis=1)
+    return fit_window_profiles(inside, s_px, window, edge0_px, far0_px, config)
+
+
+def fit_window_profiles(
+    profiles: np.ndarray,
+    s_px: np.ndarray,
+    window: FitWindow,
+    edge0_px: np.ndarray,
+    far0_px: np.ndarray | None,
+    config: EdgeFitConfig = EdgeFitConfig(),
+) -> EdgeFit:
+    """Give the fits of :func:`fit_edge_models` from the profiles at their fit windows'
+    samples only, ``profiles`` (M, W) at ``s_px[window.index]``; ``window`` from
+    :func:`fit_window` with the same starts."""
     two = far0_px is not None
     m = len(profiles)
-    s = np.broadcast_to(s_px[None, :], profiles.shape)
-    if two:
-        outer = far0_px + config.window_px
-    else:
-        reach = np.full(m, config.window_px) if reach_out_px is None else reach_out_px
-        outer = edge0_px + reach
-    w = (s >= edge0_px[:, None] - config.window_px) & (s <= outer[:, None])
-    w = (w & np.isfinite(profiles)).astype(np.float64)
-    y = np.nan_to_num(profiles.astype(np.float64))
+    s = s_px[window.index]
+    y = profiles.astype(np.float64)
+    w = (window.inside & np.isfinite(y)).astype(np.float64)
+    y = np.nan_to_num(y)
     width0 = far0_px - edge0_px if two else None
     cols = [edge0_px] + ([width0] if two else []) + [np.full(m, np.log(config.sigma0_px))]
     theta = np.stack(cols, axis=1).astype(np.float64)
@@ -190,12 +309,7 @@ def fit_edge_models(
     n_used = np.maximum(w.sum(axis=1), 1.0)
     step = 1e-3
     for _ in range(config.iterations):
-        r0, _ = _residual(y, w, s, theta, two)
-        jac = np.empty((*r0.shape, theta.shape[1]))  # forward differences
-        for k in range(theta.shape[1]):
-            t = theta.copy()
-            t[:, k] += step
-            jac[..., k] = (_residual(y, w, s, t, two)[0] - r0) / step
+        r0, jac = _residuals(y, w, s, theta, two, step)
         jac_t = jac.transpose(0, 2, 1)
         jtj = jac_t @ jac + 1e-9 * np.eye(theta.shape[1])
         jtr = jac_t @ r0[..., None]
@@ -217,7 +331,10 @@ def fit_edge_models(
         theta += np.clip(delta, -0.5, 0.5)
         if two:
             theta[:, 1] = np.maximum(theta[:, 1], 0.1)
-    r, levels = _residual(y, w, s, theta, two)
+    sigma = np.exp(theta[:, -1])[:, None]
+    phi1 = _Step.at(s, theta[:, 0:1], sigma).phi
+    phi2 = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma).phi if two else None
+    r, levels = _residual(y, w, _basis(phi1, phi2))
     n = np.maximum(w.sum(axis=1), 1.0)
     rms = np.sqrt((r**2).sum(axis=1) / n)
     sigma = np.exp(theta[:, -1])

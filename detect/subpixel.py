@@ -70,9 +70,9 @@ def sample_profiles(
     (M, S) float32 ndarray
         NaN where a sample falls outside the image.
     """
-    pts = centre_uv_px[:, None, :] + s_px[None, :, None] * normal[:, None, :]
-    map_x = pts[..., 0].astype(np.float32)
-    map_y = pts[..., 1].astype(np.float32)
+    # The same sums as centre + s * normal in float64, one coordinate at a time.
+    map_x = (centre_uv_px[:, 0:1] + s_px[None, :] * normal[:, 0:1]).astype(np.float32)
+    map_y = (centre_uv_px[:, 1:2] + s_px[None, :] * normal[:, 1:2]).astype(np.float32)
     out = cv2.remap(
         image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
     ).astype(np.float32)

@@ -10,7 +10,15 @@ from scipy.special import erf
 
 from detect.confidence import corner_confidence, facet_agreement_px
 from detect.corners import CornerMeasurements
-from detect.edge_fit import EdgeFitConfig, fit_edge_models
+from detect.edge_fit import (
+    EdgeFitConfig,
+    _Step,
+    fit_edge_models,
+    fit_window,
+    fit_window_profiles,
+    linear_lut,
+    sample_linear,
+)
 from detect.quadrants import contour_corners
 from recon.camera import Camera
 from recon.coarse_pose import _box_count
@@ -81,6 +89,38 @@ def test_step_model_is_unbiased():
     assert fit.ok.all()
     assert 0.0 < np.median(np.abs(fit.edge_px - edge)) < 0.03  # noisy: never exactly 0
     assert np.allclose(np.median(fit.sigma_px), 1.2, atol=0.1)
+
+
+def test_moved_step_from_its_series_equals_erf():
+    # The fit's finite differences move an edge by 1e-3 px or the blur by 1e-3 in log:
+    # the series must give the moved step as erf does, or the differences would differ.
+    s = np.arange(-12.0, 16.0, 0.5)[None, :]
+    for sigma, tol in ((0.05, 1e-11), (0.2, 1e-13), (1.0, 1e-13), (4.0, 1e-13)):
+        centre, sig = np.array([[0.37]]), np.array([[sigma]])
+        step = _Step.at(s, centre, sig)
+        moved_edge = _Step.at(s, centre + 1e-3, sig).phi
+        assert np.abs(step.shifted(1e-3 / sig) - moved_edge).max() < tol
+        moved_blur = _Step.at(s, centre, sig * np.exp(1e-3)).phi
+        assert np.abs(step.shifted(step.u * (1.0 - np.exp(-1e-3))) - moved_blur).max() < tol
+
+
+def test_fit_from_window_samples_equals_fit_from_whole_profiles():
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, (60, 80)).astype(np.uint8)
+    centres = rng.uniform(15, 45, (30, 2))
+    angle = rng.uniform(0, 2 * np.pi, 30)
+    normals = np.column_stack([np.cos(angle), np.sin(angle)])
+    s = np.arange(-9.0, 16.0, 0.5)
+    lut = linear_lut(2.2)
+    whole = sample_linear(image, centres, normals, s, lut)
+    start = rng.uniform(-1.0, 1.0, 30)
+    window = fit_window(s, start, start + 2.0, None)
+    own = sample_linear(image, centres, normals, s[window.index], lut)
+    assert np.array_equal(own, np.take_along_axis(whole, window.index, axis=1))
+    a = fit_edge_models(whole, s, start, start + 2.0, None)
+    b = fit_window_profiles(own, s, window, start, start + 2.0)
+    assert np.array_equal(a.edge_px, b.edge_px, equal_nan=True)
+    assert np.array_equal(a.ok, b.ok)
 
 
 def test_robust_pnp_ignores_outliers():
