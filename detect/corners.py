@@ -269,12 +269,17 @@ def _fit_edges(
 
 
 def _nanmedian_rows(values: np.ndarray) -> np.ndarray:
-    """Give each row's median over finite entries; NaN for a row with none."""
-    out = np.full(len(values), np.nan)
-    any_finite = np.isfinite(values).any(axis=1)
-    if any_finite.any():
-        out[any_finite] = np.nanmedian(values[any_finite], axis=1)
-    return out
+    """Give each row's median over the non-NaN entries of ``values`` (M, K), shape (M,);
+    NaN for a row with no finite one. As np.nanmedian gives it, from one sort of all rows (a
+    tenth of its cost: it takes a masked array's median on short rows)."""
+    if values.shape[1] == 0:
+        return np.full(len(values), np.nan)
+    ordered = np.sort(values, axis=1)  # NaN sort last
+    count = (~np.isnan(ordered)).sum(axis=1)
+    lower = np.take_along_axis(ordered, np.maximum((count - 1) // 2, 0)[:, None], 1)[:, 0]
+    upper = np.take_along_axis(ordered, np.minimum(count // 2, values.shape[1] - 1)[:, None], 1)
+    out = np.where(count % 2 == 1, lower, (lower + upper[:, 0]) / 2)
+    return np.where(np.isfinite(values).any(axis=1), out, np.nan)
 
 
 def refine_corners(

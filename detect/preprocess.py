@@ -95,9 +95,26 @@ def noise_sigma(image: np.ndarray, step: int = 16) -> float:
     The median absolute difference of horizontally adjacent pixels, on every ``step``-th
     row, ignores edges (they are few) and costs little on a 20 MP image.
     """
-    rows = image[::step].astype(np.float32)
-    diff = np.abs(np.diff(rows, axis=1))
-    return float(max(0.5, 1.4826 * np.median(diff) / np.sqrt(2.0)))
+    rows = image[::step]
+    diff = cv2.absdiff(rows[:, 1:], rows[:, :-1])
+    # In float32, as np.median of the float32 differences gave it before.
+    return float(max(0.5, 1.4826 * np.float32(median_u8(diff)) / np.sqrt(2.0)))
+
+
+def median_u8(values: np.ndarray) -> float:
+    """Give the median of 8-bit ``values`` (any shape), as np.median gives it (the mean of
+    the two middle values of an even count), from their histogram: a tenth of a sort's
+    cost on a million values (fewer than 2^24 of them)."""
+    # calcHist counts in float32, exact below 2^24 values; np.bincount would first widen
+    # every value to 64 bits.
+    hist = cv2.calcHist([np.ascontiguousarray(values).reshape(-1, 1)], [0], None, [256], [0, 256])
+    counts = np.cumsum(hist.reshape(-1).astype(np.int64))
+    n = int(counts[-1])
+    if n == 0:
+        return float("nan")
+    lower = int(np.searchsorted(counts, (n - 1) // 2, side="right"))
+    upper = int(np.searchsorted(counts, n // 2, side="right"))
+    return 0.5 * (lower + upper)
 
 
 def edge_distance_map(

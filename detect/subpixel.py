@@ -118,7 +118,7 @@ def measure_gap_lines(
     in_search = np.abs(s_px[None, :] - centre_pred[:, None]) <= search_px
     # The gap shows whatever lies under the mirrors: darker than them, or brighter where
     # the sun lights the ground. The polarity is that of the strongest deviation.
-    deviation = smooth - np.median(smooth, axis=1, keepdims=True)
+    deviation = smooth - row_median(smooth)[:, None]
     c0_idx = np.argmax(np.where(in_search, np.abs(deviation), -1.0), axis=1)
     dark = np.where(deviation[np.arange(m), c0_idx] <= 0, 1.0, -1.0)
     c0 = s_px[c0_idx]
@@ -133,13 +133,13 @@ def measure_gap_lines(
         ref_r = _window_median(profiles, right)
         ref = np.where(rel < 0, ref_l[:, None], ref_r[:, None])
         window = np.abs(rel) <= half[:, None]
-        deficit = np.where(window, np.clip(dark[:, None] * (ref - profiles), 0.0, None), 0.0)
-        deficit = np.nan_to_num(deficit)
+        # fmax, not clip: a missing sample (NaN) has no deficit.
+        deficit = np.fmax(dark[:, None] * (ref - profiles), 0.0) * window
         area = deficit.sum(axis=1)
         centre = np.where(
             area > 0, (deficit * s_px[None, :]).sum(axis=1) / np.maximum(area, 1e-9), centre
         )
-        contrast = np.nanmax(np.where(window, deficit, 0.0), axis=1)
+        contrast = deficit.max(axis=1)
     valid = (
         np.isfinite(contrast)
         & (area > 0)
@@ -200,5 +200,18 @@ def _window_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     idx = start[:, None] + np.minimum(np.arange(width)[None, :], np.maximum(count - 1, 0)[:, None])
     idx = np.clip(idx, 0, values.shape[1] - 1)
     block = np.take_along_axis(values, idx, axis=1)
-    out = np.median(block, axis=1)
+    out = row_median(block)
     return np.where(count > 0, out, np.nan)
+
+
+def row_median(values: np.ndarray) -> np.ndarray:
+    """Give each row's median of ``values`` (M, S), shape (M,), exactly as
+    ``np.median(values, axis=1)`` (NaN for a row with a NaN): numpy's sort of short rows
+    is five to ten times quicker than the partition np.median runs."""
+    m, n = values.shape
+    if n == 0:
+        return np.full(m, np.nan, values.dtype)
+    ordered = np.sort(values, axis=1)  # NaN sort last
+    lower, upper = ordered[:, (n - 1) // 2], ordered[:, n // 2]
+    out = upper if n % 2 else (lower + upper) / 2
+    return np.where(np.isnan(ordered[:, -1]), np.nan, out).astype(values.dtype)
