@@ -173,30 +173,56 @@ def _basis(phi1: np.ndarray, phi2: np.ndarray | None) -> np.ndarray:
     return out
 
 
-def _residual(y: np.ndarray, w: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Give the weighted residuals (M, W) of ``y`` (M, W) after the linear least-squares
-    levels (M, P) on ``basis`` (M, P, W), and those levels."""
+def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Give x (M, P) with a x = b for symmetric positive definite ``a`` (M, P, P), P of 2
+    or 3, and ``b`` (M, P), by Cholesky written out: a tenth of np.linalg.solve's cost
+    on these small systems, the same to 1e-15."""
+    if a.shape[-1] == 2:
+        l00 = np.sqrt(a[:, 0, 0])
+        l10 = a[:, 1, 0] / l00
+        l11 = np.sqrt(a[:, 1, 1] - l10 * l10)
+        z0 = b[:, 0] / l00
+        x1 = (b[:, 1] - l10 * z0) / l11 / l11
+        return np.stack([(z0 - l10 * x1) / l00, x1], axis=1)
+    l00 = np.sqrt(a[:, 0, 0])
+    l10, l20 = a[:, 1, 0] / l00, a[:, 2, 0] / l00
+    l11 = np.sqrt(a[:, 1, 1] - l10 * l10)
+    l21 = (a[:, 2, 1] - l20 * l10) / l11
+    l22 = np.sqrt(a[:, 2, 2] - l20 * l20 - l21 * l21)
+    z0 = b[:, 0] / l00
+    z1 = (b[:, 1] - l10 * z0) / l11
+    x2 = (b[:, 2] - l20 * z0 - l21 * z1) / l22 / l22
+    x1 = (z1 - l21 * x2) / l11
+    return np.stack([(z0 - l10 * x1 - l20 * x2) / l00, x1, x2], axis=1)
+
+
+def _residual(yw: np.ndarray, w: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give the weighted residuals (M, W) of ``yw`` (M, W, the profiles times their
+    weights ``w``, 0 or 1) after the linear least-squares levels (M, P) on ``basis``
+    (M, P, W), and those levels."""
+    # Weights of 0 or 1: the weighted basis is its own square root, and the weighted
+    # model is the weighted basis's.
     bw = basis * w[:, None, :]
-    normal = bw @ basis.transpose(0, 2, 1) + 1e-9 * np.eye(basis.shape[1])
-    rhs = bw @ y[..., None]
-    coef = np.linalg.solve(normal, rhs)
-    return ((coef.transpose(0, 2, 1) @ basis)[:, 0] - y) * np.sqrt(w), coef[..., 0]
+    normal = bw @ bw.transpose(0, 2, 1) + 1e-9 * np.eye(basis.shape[1])
+    coef = _solve_spd(normal, (bw @ yw[..., None])[..., 0])
+    return (coef[:, None, :] @ bw)[:, 0] - yw, coef
 
 
 def _residuals(
-    y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, two: bool, step: float
+    yw: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, two: bool, step: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Give the residuals (M, W) at ``theta`` (M, T) and their forward differences along
     each parameter, (M, W, T), for moves of ``step``.
 
-    theta holds (edge, log sigma) for a step, (edge, width, log sigma) for a gap. The
-    steps at the moved parameters come from the Taylor series of the steps at ``theta``;
-    the levels are solved again at each.
+    theta holds (edge, log sigma) for a step, (edge, width, log sigma) for a gap; ``yw``
+    and ``w`` are :func:`_residual`'s, ``s`` (M, W) the samples' positions. The steps at
+    the moved parameters come from the Taylor series of the steps at ``theta``; the
+    levels are solved again at each.
     """
     sigma = np.exp(theta[:, -1])[:, None]
     near = _Step.at(s, theta[:, 0:1], sigma)
     far = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma) if two else None
-    r0, _ = _residual(y, w, _basis(near.phi, far.phi if two else None))
+    r0, _ = _residual(yw, w, _basis(near.phi, far.phi if two else None))
     # The edge moves both steps; the width moves the far one; the blur scales u.
     a_edge = step / sigma
     shrink = 1.0 - np.exp(-step)
@@ -206,7 +232,7 @@ def _residuals(
     moved.append((near.shifted(near.u * shrink), far.shifted(far.u * shrink) if two else None))
     jac = np.empty((*r0.shape, theta.shape[1]))
     for k, (phi1, phi2) in enumerate(moved):
-        jac[..., k] = (_residual(y, w, _basis(phi1, phi2))[0] - r0) / step
+        jac[..., k] = (_residual(yw, w, _basis(phi1, phi2))[0] - r0) / step
     return r0, jac
 
 
@@ -298,7 +324,7 @@ def fit_window_profiles(
     s = s_px[window.index]
     y = profiles.astype(np.float64)
     w = (window.inside & np.isfinite(y)).astype(np.float64)
-    y = np.nan_to_num(y)
+    yw = np.nan_to_num(y) * w
     width0 = far0_px - edge0_px if two else None
     cols = [edge0_px] + ([width0] if two else []) + [np.full(m, np.log(config.sigma0_px))]
     theta = np.stack(cols, axis=1).astype(np.float64)
@@ -309,7 +335,7 @@ def fit_window_profiles(
     n_used = np.maximum(w.sum(axis=1), 1.0)
     step = 1e-3
     for _ in range(config.iterations):
-        r0, jac = _residuals(y, w, s, theta, two, step)
+        r0, jac = _residuals(yw, w, s, theta, two, step)
         jac_t = jac.transpose(0, 2, 1)
         jtj = jac_t @ jac + 1e-9 * np.eye(theta.shape[1])
         jtr = jac_t @ r0[..., None]
@@ -323,7 +349,7 @@ def fit_window_profiles(
             scale = config.width_prior_weight * rms / sd
             jtj[:, 1, 1] += scale**2
             jtr[:, 1, 0] += scale**2 * (theta[:, 1] - width0)
-        delta = -np.linalg.solve(jtj, jtr)[..., 0]
+        delta = -_solve_spd(jtj, jtr[..., 0])
         if two:
             # A gap narrower than the blur trades width against depth: keep its design
             # width there (the centre line is still fitted), free it where it is wide.
@@ -334,7 +360,7 @@ def fit_window_profiles(
     sigma = np.exp(theta[:, -1])[:, None]
     phi1 = _Step.at(s, theta[:, 0:1], sigma).phi
     phi2 = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma).phi if two else None
-    r, levels = _residual(y, w, _basis(phi1, phi2))
+    r, levels = _residual(yw, w, _basis(phi1, phi2))
     n = np.maximum(w.sum(axis=1), 1.0)
     rms = np.sqrt((r**2).sum(axis=1) / n)
     sigma = np.exp(theta[:, -1])
