@@ -70,16 +70,30 @@ def sample_profiles(
     (M, S) float32 ndarray
         NaN where a sample falls outside the image.
     """
-    # The same sums as centre + s * normal in float64, one coordinate at a time.
-    map_x = (centre_uv_px[:, 0:1] + s_px[None, :] * normal[:, 0:1]).astype(np.float32)
-    map_y = (centre_uv_px[:, 1:2] + s_px[None, :] * normal[:, 1:2]).astype(np.float32)
+    map_x = _line_map(centre_uv_px[:, 0], normal[:, 0], s_px)
+    map_y = _line_map(centre_uv_px[:, 1], normal[:, 1], s_px)
     out = cv2.remap(
         image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
     ).astype(np.float32)
     h, w = image.shape[:2]
-    inside = (map_x >= 0) & (map_y >= 0) & (map_x <= w - 1) & (map_y <= h - 1)
-    out[~inside] = np.nan
+    # A profile's samples lie between its ends (the map rounds monotonically): only
+    # profiles with an end outside the image can have samples outside it.
+    ends_x, ends_y = map_x[:, [0, -1]], map_y[:, [0, -1]]
+    ends_in = (ends_x >= 0) & (ends_y >= 0) & (ends_x <= w - 1) & (ends_y <= h - 1)
+    cut = np.flatnonzero(~ends_in.all(axis=1))
+    if len(cut):
+        x, y = map_x[cut], map_y[cut]
+        outside = (x < 0) | (y < 0) | (x > w - 1) | (y > h - 1) | np.isnan(x) | np.isnan(y)
+        out[cut] = np.where(outside, np.nan, out[cut])
     return out
+
+
+def _line_map(centre: np.ndarray, normal: np.ndarray, s_px: np.ndarray) -> np.ndarray:
+    """Give one coordinate of ``centre + s * normal`` for centres and normals (M,) and
+    ``s_px`` (S,), shape (M, S) float32, summed in float64 and rounded once."""
+    out = np.multiply.outer(normal, s_px)
+    out += centre[:, None]
+    return out.astype(np.float32)
 
 
 def _smooth(profiles: np.ndarray, width: int) -> np.ndarray:
@@ -88,9 +102,15 @@ def _smooth(profiles: np.ndarray, width: int) -> np.ndarray:
         return profiles.astype(np.float64)
     # Same as np.convolve(row, ones / width, "same") per row, for all rows at once.
     left = (width - 1) // 2
-    padded = np.pad(profiles.astype(np.float64), ((0, 0), (width - 1 - left + 1, left)))
-    csum = np.cumsum(padded, axis=1)
-    return (csum[:, width:] - csum[:, :-width]) / width
+    m, n = profiles.shape
+    before = width - 1 - left + 1
+    # Padded, widened and summed in one buffer: the same sums as np.pad then np.cumsum.
+    csum = np.zeros((m, n + before + left))
+    csum[:, before : before + n] = profiles
+    np.cumsum(csum, axis=1, out=csum)
+    out = csum[:, width:] - csum[:, :-width]
+    out /= width
+    return out
 
 
 def measure_gap_lines(
@@ -113,38 +133,43 @@ def measure_gap_lines(
     """
     m = len(profiles)
     step = float(s_px[1] - s_px[0])
-    smooth = _smooth(np.nan_to_num(profiles, nan=np.nanmean(profiles)), max(1, int(1.0 / step)))
+    missing = np.isnan(profiles).any(axis=1)
+    filled = np.nan_to_num(profiles, nan=np.nanmean(profiles)) if missing.any() else profiles
+    smooth = _smooth(filled, max(1, int(1.0 / step)))
     centre_pred = gap_px / 2.0
-    in_search = np.abs(s_px[None, :] - centre_pred[:, None]) <= search_px
     # The gap shows whatever lies under the mirrors: darker than them, or brighter where
-    # the sun lights the ground. The polarity is that of the strongest deviation.
-    deviation = smooth - row_median(smooth)[:, None]
-    c0_idx = np.argmax(np.where(in_search, np.abs(deviation), -1.0), axis=1)
-    dark = np.where(deviation[np.arange(m), c0_idx] <= 0, 1.0, -1.0)
-    c0 = s_px[c0_idx]
+    # the sun lights the ground. The polarity is that of the strongest deviation within
+    # the search window (a band of each row).
+    index, in_band = _band(s_px, centre_pred, np.full(m, float(search_px)))
+    in_search = in_band & (np.abs(s_px[index] - centre_pred[:, None]) <= search_px)
+    deviation = np.take_along_axis(smooth, index, axis=1) - row_median(smooth)[:, None]
+    at = np.argmax(np.where(in_search, np.abs(deviation), -1.0), axis=1)
+    dark = np.where(deviation[np.arange(m), at] <= 0, 1.0, -1.0)
+    # (No sample in the window: the row's first, as an argmax over the whole row gave.)
+    c0 = s_px[np.where(in_search.any(axis=1), index[np.arange(m), at], 0)]
     half = gap_px / 2.0 + config.line_margin_px
     centre = c0.copy()
     contrast = np.zeros(m)
     for _ in range(2):  # re-centre once: the first minimum is only pixel-accurate
-        rel = s_px[None, :] - centre[:, None]
-        left = (rel < -half[:, None]) & (rel >= -half[:, None] - 3.0)
-        right = (rel > half[:, None]) & (rel <= half[:, None] + 3.0)
-        ref_l = _window_median(profiles, left)
-        ref_r = _window_median(profiles, right)
+        # Only the samples within the references' reach of the centre take part: a band
+        # of each row (half of it or less) is read instead of the whole.
+        index, in_band = _band(s_px, centre, half + 3.0)
+        s = s_px[index]
+        values = np.take_along_axis(profiles, index, axis=1)
+        rel = s - centre[:, None]
+        left = (rel < -half[:, None]) & (rel >= -half[:, None] - 3.0) & in_band
+        right = (rel > half[:, None]) & (rel <= half[:, None] + 3.0) & in_band
+        ref_l = _window_median(values, left)
+        ref_r = _window_median(values, right)
         ref = np.where(rel < 0, ref_l[:, None], ref_r[:, None])
-        window = np.abs(rel) <= half[:, None]
+        window = (np.abs(rel) <= half[:, None]) & in_band
         # fmax, not clip: a missing sample (NaN) has no deficit.
-        deficit = np.fmax(dark[:, None] * (ref - profiles), 0.0) * window
+        deficit = np.fmax(dark[:, None] * (ref - values), 0.0) * window
         area = deficit.sum(axis=1)
-        centre = np.where(
-            area > 0, (deficit * s_px[None, :]).sum(axis=1) / np.maximum(area, 1e-9), centre
-        )
+        centre = np.where(area > 0, (deficit * s).sum(axis=1) / np.maximum(area, 1e-9), centre)
         contrast = deficit.max(axis=1)
     valid = (
-        np.isfinite(contrast)
-        & (area > 0)
-        & (np.abs(centre - centre_pred) <= search_px)
-        & ~np.isnan(profiles).any(axis=1)
+        np.isfinite(contrast) & (area > 0) & (np.abs(centre - centre_pred) <= search_px) & ~missing
     )
     return EdgeOffsets(centre - gap_px / 2.0, np.nan_to_num(contrast), valid)
 
@@ -183,6 +208,18 @@ def measure_steps(
     contrast = np.abs(smooth[idx, lo] - smooth[idx, hi])
     valid = (total > 0) & (np.abs(centre) <= search_px) & ~np.isnan(profiles).any(axis=1)
     return EdgeOffsets(centre, contrast, valid)
+
+
+def _band(s_px: np.ndarray, centre: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give the indices (M, B) into ``s_px`` (S,, ascending) of each row's samples within
+    ``reach`` (M,) of ``centre`` (M,) and a sample more on either side, padded to the
+    widest band, and which are in the row's band (M, B)."""
+    first = np.maximum(np.searchsorted(s_px, centre - reach, side="left") - 1, 0)
+    last = np.minimum(np.searchsorted(s_px, centre + reach, side="right"), len(s_px) - 1)
+    count = np.maximum(last - first + 1, 0)
+    offsets = np.arange(max(int(count.max()) if len(count) else 0, 1))
+    index = np.minimum(first[:, None] + offsets[None, :], len(s_px) - 1)
+    return index, offsets[None, :] < count[:, None]
 
 
 def _window_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
