@@ -165,7 +165,8 @@ def edge_distance_map(
     sample = blackhat[::4, ::4].astype(np.float32)
     med = float(np.median(sample))
     spread = 1.4826 * float(np.median(np.abs(sample - med)))
-    lines = blackhat > max(level, 3.0, med + 6.0 * spread)
+    # 0 or 255, as Canny's: > the level (8-bit threshold compares with its floor, the same).
+    _, lines = cv2.threshold(blackhat, max(level, 3.0, med + 6.0 * spread), 255, cv2.THRESH_BINARY)
     median = float(np.median(blurred[::4, ::4]))
     # Canny's thresholds clear the noise too: the median gradient (L1, as Canny's) is the
     # noise's over the plain areas that fill most of a picture.
@@ -175,13 +176,12 @@ def edge_distance_map(
     grad = float(np.median(np.abs(gx) + np.abs(gy)))
     low = max(5.0, 0.08 * median, 2.5 * grad)
     high = max(10.0, 0.2 * median, 5.0 * grad)
-    edges = cv2.Canny(blurred, low, high) > 0
-    features = lines | edges
+    features = cv2.bitwise_or(lines, cv2.Canny(blurred, low, high))
     # The structure tensor gives a direction to the middle of a thin line as well, where
     # the gradient itself vanishes; it is read at the feature pixels only.
     gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0)
     gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1)
-    row, col = np.nonzero(features)
+    row, col = _nonzero(features)
     jxx = cv2.GaussianBlur(gx * gx, (0, 0), 2.0)[row, col]
     jyy = cv2.GaussianBlur(gy * gy, (0, 0), 2.0)[row, col]
     jxy = cv2.GaussianBlur(gx * gy, (0, 0), 2.0)[row, col]
@@ -194,11 +194,21 @@ def edge_distance_map(
     dv = v[1] - row * v[2]
     dot = (jxx - jyy) * (du * du - dv * dv) + 4.0 * jxy * du * dv
     norms = np.hypot(jxx - jyy, 2.0 * jxy) * (du * du + dv * dv) + 1e-12
-    h, w = reduced.shape
-    along = np.zeros((h, w), bool)
-    along[row, col] = dot / norms < -np.cos(2.0 * np.radians(along_tol_deg))
-    out = np.empty((2, h, w), np.float32)
-    for k, mask in enumerate((along, features & ~along)):
-        dist = cv2.distanceTransform(1 - mask.astype(np.uint8), cv2.DIST_L2, 3)
-        out[k] = np.minimum(dist, np.float32(cap_px))
+    along = dot / norms < -np.cos(2.0 * np.radians(along_tol_deg))
+    out = np.empty((2, *reduced.shape), np.float32)
+    for k, mine in enumerate((along, ~along)):
+        # distanceTransform measures to the nearest zero pixel: the features of this kind.
+        free = np.ones(reduced.shape, np.uint8)
+        free[row[mine], col[mine]] = 0
+        np.minimum(cv2.distanceTransform(free, cv2.DIST_L2, 3), np.float32(cap_px), out=out[k])
     return out
+
+
+def _nonzero(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give the rows and columns (N,) of the nonzero pixels of an 8-bit ``mask`` (h, w), in
+    np.nonzero's order (row by row), by OpenCV's findNonZero (a third of its cost)."""
+    points = cv2.findNonZero(mask)
+    if points is None:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    points = points.reshape(-1, 2)
+    return points[:, 1].astype(np.intp), points[:, 0].astype(np.intp)
