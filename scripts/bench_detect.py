@@ -3,7 +3,12 @@
 Renders (once) a subset of views per preset into out/bench_detect/<preset>/ and scores
 detection on them: ``detect_px_median``/``p95`` on visible corners, ``detect_recall`` (visible
 corners found with the right id), ``detect_wrong_ids`` (reported more than 3 px from their
-own id's truth) and ``detect_time_ratio`` (detection per image over cv2.imread to grey).
+own id's truth), ``detect_time_ratio`` (detection per image over cv2.imread to grey) and
+``detect_offset_gain``: how much of a corner's true offset from the design (its facet's
+canting and offset, as the image shows it: truth less the final pose's reprojection) the
+measured offset carries, the least-squares slope of measured on true offsets (1: none
+lost; below 1, the detector pulls corners towards the design and the survey
+underestimates canting).
 """
 
 from __future__ import annotations
@@ -44,6 +49,8 @@ def _bench_preset(name: str) -> dict:
     scene = build_scene(config, folder)
     views = VIEWS.get(name, (0,))
     errs, found, visible, wrong, ratios, skipped = [], 0, 0, 0, [], []
+    offsets_true, offsets_measured = [], []
+    design_corners = scene.design.corners_m()
     for i in views:
         path = cached_view(scene, name, i)
         t0 = time.perf_counter()
@@ -70,7 +77,14 @@ def _bench_preset(name: str) -> dict:
             elif d["visible"]:
                 found += 1
                 errs.append(e)
+                reproj = scene.camera.project_world(
+                    design_corners[obs.row[j], obs.col[j], obs.corner[j]][None],
+                    result.cam_from_world,
+                )[0]
+                offsets_true.append([d["u"], d["v"]] - reproj)
+                offsets_measured.append(obs.uv_px[j] - reproj)
     return {
+        "gain": _gain(offsets_true, offsets_measured),
         "median": float(np.median(errs)) if errs else None,
         "p95": float(np.percentile(errs, 95)) if errs else None,
         "recall": found / max(visible, 1),
@@ -80,12 +94,21 @@ def _bench_preset(name: str) -> dict:
     }
 
 
+def _gain(true_px: list, measured_px: list) -> float | None:
+    """Give the slope of measured on true offsets (u and v pooled, through the origin)."""
+    if len(true_px) < 10:
+        return None
+    t = np.asarray(true_px, float).reshape(-1)
+    m = np.asarray(measured_px, float).reshape(-1)
+    return float(t @ m / (t @ t))
+
+
 def run() -> dict:
     """Give the detection figures per preset."""
     cv2.setNumThreads(1)
     out: dict[str, dict] = {
         k: {} for k in ("detect_px_median", "detect_px_p95", "detect_recall", "detect_wrong_ids",
-                        "detect_time_ratio", "detect_skipped_images")
+                        "detect_time_ratio", "detect_skipped_images", "detect_offset_gain")
     }  # fmt: skip
     for name in preset_names():
         r = _bench_preset(name)
@@ -95,6 +118,7 @@ def run() -> dict:
         out["detect_wrong_ids"][name] = r["wrong"]
         out["detect_time_ratio"][name] = r["ratio"]
         out["detect_skipped_images"][name] = r["skipped"]
+        out["detect_offset_gain"][name] = r["gain"]
     return out
 
 
