@@ -1,9 +1,12 @@
-"""Poses of labelled lattices and their scores: the crossings a pose explains and misses.
+"""Poses of labelled lattices and their scores: the crossings a pose explains and misses,
+and the picture's edges its facet outlines lie on.
 
 Each labelling of an image lattice gives a pose (SQPnP) from its own crossings; the best
 of those reproject every design crossing, take the image crossings they explain, are
 fitted again to them, and are scored by how many they explain less the gap crossings
-they predict that are not there.
+they predict that are not there. A few crossings fix a pose that a wrong labelling fits
+as well, so the judge is :class:`EdgeEvidence`: every facet edge of the design drawn
+from the pose against the picture's edges (the chamfer fit of recon.chamfer_fit).
 """
 
 from __future__ import annotations
@@ -15,9 +18,11 @@ import cv2
 import numpy as np
 
 from detect.hough_grid import HoughGrid
+from detect.preprocess import edge_distance_map
 from recon.camera import Camera
+from recon.chamfer_fit import _DistanceMap, _inside, _Model, _project, _refine
 from recon.design import TroughDesign
-from recon.lattice_labels import DesignLattice, hypotheses
+from recon.lattice_labels import DesignLattice, hypotheses, quad_hypotheses
 from recon.transforms import Rigid3
 
 if TYPE_CHECKING:
@@ -103,13 +108,22 @@ class LatticeScorer:
         score = len(obs) - cfg.missing_weight * missing
         return LatticeFit(score, rms, pose, obs, self.design_ij[des])
 
+    def explained(self, pose: Rigid3) -> tuple[np.ndarray, np.ndarray]:
+        """Give the image crossings (N,) ``pose`` explains and their design line indices
+        (N, 2)."""
+        obs, des = self._match(*self._project(pose))
+        return obs, self.design_ij[des]
+
     def normalised(self, uv_px: np.ndarray) -> np.ndarray:
         """Give normalised coordinates (N, 2) of undistorted reduced pixels (N, 2)."""
         c = self.camera_r
         return np.stack([(uv_px[:, 0] - c.cx) / c.fx, (uv_px[:, 1] - c.cy) / c.fy], axis=1)
 
-    def _match(self, uv: np.ndarray, shows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Give mutually nearest (image crossing, design crossing) pairs within match_px."""
+    def _match(
+        self, uv: np.ndarray, shows: np.ndarray, within_px: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Give mutually nearest (image crossing, design crossing) pairs within
+        ``within_px`` (match_px unless given)."""
         cand = np.flatnonzero(shows)
         if len(cand) == 0 or len(self.obs_px) == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -117,7 +131,8 @@ class LatticeScorer:
         near_des = np.argmin(d, axis=1)
         near_obs = np.argmin(d, axis=0)
         obs = np.arange(len(self.obs_px))
-        mutual = (near_obs[near_des] == obs) & (d[obs, near_des] <= self.config.match_px)
+        within = self.config.match_px if within_px is None else within_px
+        mutual = (near_obs[near_des] == obs) & (d[obs, near_des] <= within)
         return obs[mutual], cand[near_des[mutual]]
 
     def _missing(self, uv: np.ndarray, shows: np.ndarray, matched: np.ndarray) -> int:
@@ -192,18 +207,23 @@ def candidates(
     best (``refine_best``, by median reprojection) are scored against every crossing.
     """
     xy = scorer.normalised(grid.uv_undistorted_px)
+    # Labellings that differ only in lines with no crossing label the same crossings.
+    unique = {
+        (obs.tobytes(), ij.tobytes()): (obs, ij)
+        for obs, ij in hypotheses(grid, lattice, config.max_dropped, config.min_points)
+        if len(obs) >= config.min_points
+    }
+    labellings = list(unique.values())
+    if len(labellings) > config.max_labellings:
+        # An even sample: the lines of a long collector's partial view allow 10^4 to 10^5
+        # (seconds of PnP), and the four-crossing labellings (quad_starts) cover them.
+        pick = np.linspace(0, len(labellings) - 1, config.max_labellings).astype(int)
+        labellings = [labellings[k] for k in pick]
     rough = []
-    seen = set()
-    for obs, ij in hypotheses(grid, lattice, config.max_dropped, config.min_points):
-        # Labellings that differ only in lines with no crossing label the same crossings.
-        key = (obs.tobytes(), ij.tobytes())
-        if key in seen:
-            continue
-        seen.add(key)
-        if len(obs) >= config.min_points:
-            found = rough_pose(lattice.points(ij[:, 0], ij[:, 1]), xy[obs], config.min_points)
-            if found is not None:
-                rough.append(found)
+    for obs, ij in labellings:
+        found = rough_pose(lattice.points(ij[:, 0], ij[:, 1]), xy[obs], config.min_points)
+        if found is not None:
+            rough.append(found)
     rough.sort(key=lambda r: r[0])
     fits: dict[tuple, LatticeFit] = {}
     for _, pose in rough[: config.refine_best]:
@@ -216,27 +236,124 @@ def candidates(
     return sorted(fits.values(), key=lambda f: (-f.score, f.rms_px))
 
 
-def edge_share(
-    grid: HoughGrid, camera_r: Camera, design: TroughDesign, lattice: DesignLattice,
-    pose: Rigid3, lines_px: np.ndarray | None = None,
-) -> float:  # fmt: skip
-    """Give the share of the design's gap lines in the picture that ``pose`` puts within
-    2 px of the grid's lines picture (reduced camera ``camera_r``; 0 when none is in it).
+def quad_starts(
+    grid: HoughGrid, scorer: LatticeScorer, lattice: DesignLattice, config: NoPriorConfig
+) -> list[Rigid3]:
+    """Give the poses of the four-crossing labellings (lattice_labels.quad_hypotheses)
+    that explain the most crossings, at most ``quad_starts`` of them, refitted to those
+    where the fit holds.
 
-    A wrong labelling can fit the crossings it chose (a pose has six unknowns), but its
-    gap lines then run where the picture has none. ``lines_px`` (h, w) uint8, 255 on
-    lines, replaces the grid's own picture (e.g. the union of every reading's: the thin
-    gaps' reading has no outline, the collector's edges are lines of the others).
+    Each labelling's pose (SQPnP on its four crossings) reprojects every design crossing;
+    it is ranked by the image crossings within ``quad_match_px`` of one.
     """
-    lines_px = grid.lines_px if lines_px is None else lines_px
-    if lines_px is None:
-        return 0.0
-    pinhole = camera_r.without_distortion()
-    points_cam = pose.apply(lattice.line_points(design))
-    uv = pinhole.project(points_cam[pinhole.in_field_of_view(points_cam)])
-    uv = uv[pinhole.in_image(uv, 1.0)]
-    if len(uv) == 0:
-        return 0.0
-    dist = cv2.distanceTransform(255 - lines_px, cv2.DIST_L2, 3)
-    u, v = np.round(uv).astype(int).T
-    return float(np.mean(dist[v, u] <= 2.0))
+    quads = quad_hypotheses(grid, lattice, config.quad_span)
+    if not quads:
+        return []
+    xy = scorer.normalised(grid.uv_undistorted_px)
+    ranked = []
+    for obs, ij in quads:
+        pose = solve_pnp(lattice.points(ij[:, 0], ij[:, 1]), xy[obs], None)
+        if pose is None:
+            continue
+        uv, shows = scorer._project(pose)
+        if not shows.any():
+            continue
+        near = np.linalg.norm(scorer.obs_px[:, None] - uv[shows][None], axis=2).min(axis=1)
+        ranked.append((int(np.sum(near <= config.quad_match_px)), pose))
+    ranked.sort(key=lambda r: -r[0])
+    out = []
+    for count, pose in ranked[: config.quad_starts]:
+        if count < config.min_explained:
+            break
+        # Four crossings extrapolate poorly: the pose is fitted to the crossings near its
+        # reprojection first, then reassociated as any labelling's.
+        obs, des = scorer._match(*scorer._project(pose), config.quad_match_px)
+        if len(obs) >= config.min_points:
+            pose = solve_pnp(scorer.points_world[des], xy[obs], pose) or pose
+        fit = scorer.fit(pose)
+        out.append(fit.pose if fit is not None and fit.rms_px <= config.max_rms_px else pose)
+    return out
+
+
+@dataclass(frozen=True)
+class EdgeScore:
+    """How a pose's facet outlines lie on the picture's edges.
+
+    ``on_edge`` of its ``shown`` model points (in the picture, on facets seen from the
+    mirror side) lie within ``on_edge_px`` of an edge of their direction, ``off_edge``
+    farther than ``off_edge_px``; ``value`` is the first less ``off_edge_weight`` times
+    the second: the points of the picture's edges the pose explains, less those it draws
+    where there is none. Not a mean: a pose that puts half the collector out of the
+    picture explains fewer edges, not as many.
+    """
+
+    value: float
+    on_edge: int
+    off_edge: int
+    shown: int
+
+    @property
+    def share(self) -> float:
+        """Give the share of the shown model points on edges (0 when none is shown)."""
+        return self.on_edge / self.shown if self.shown else 0.0
+
+
+_NOTHING = EdgeScore(-np.inf, 0, 0, 0)
+
+
+class EdgeEvidence:
+    """Scores and refines poses by the design's facet edges against the picture's edges.
+
+    The picture's edges are read as the coarse search reads them
+    (detect.preprocess.edge_distance_map: gap lines and Canny edges, split into those
+    along the trough axis and the others), once per direction of the axis in the
+    picture the poses give (within ``axis_bin_deg``).
+    """
+
+    def __init__(
+        self, reduced: np.ndarray, camera_r: Camera, design: TroughDesign, config: NoPriorConfig
+    ) -> None:
+        self.reduced = reduced
+        self.camera_r = camera_r
+        self.design = design
+        self.config = config
+        self.model = _Model.of(design, config.points_per_edge)
+        self._maps: dict[int, _DistanceMap] = {}
+
+    def maps(self, pose: Rigid3) -> _DistanceMap:
+        """Give the distance maps for the trough axis's direction under ``pose``."""
+        c = self.camera_r
+        vanishing = c.matrix() @ pose.rotation[:, 1]
+        # The axis's direction at the picture's centre, towards its vanishing point.
+        towards = vanishing[:2] - vanishing[2] * np.array([c.cx, c.cy])
+        angle = np.degrees(np.arctan2(towards[1], towards[0])) % 180.0
+        key = round(angle / self.config.axis_bin_deg)
+        key %= round(180.0 / self.config.axis_bin_deg)
+        if key not in self._maps:
+            self._maps[key] = _DistanceMap(
+                edge_distance_map(self.reduced, self.config.evidence_cap_px, vanishing)
+            )
+        return self._maps[key]
+
+    def score(self, pose: Rigid3) -> EdgeScore:
+        """Give how ``pose``'s facet outlines lie on the picture's edges."""
+        cfg = self.config
+        points = self.model.points_m
+        dmap = self.maps(pose)
+        uv = _project(self.camera_r, pose, points)
+        shown = _inside(uv, *dmap.size)
+        normal = self.design.surface_normal(points[:, 0])
+        facing = np.einsum("ij,ij->i", normal, pose.centre() - points) > 0
+        # A drone sees the mirrors' face: a pose that shows mostly their backs (the
+        # camera under the collector, or behind it) is not a view of it.
+        if shown.sum() < 20 or facing[shown].mean() < cfg.min_facing_share:
+            return _NOTHING
+        shown &= facing
+        dist = dmap.sample(uv[shown], self.model.along[shown], cfg.evidence_cap_px)[:, 0]
+        on, off = int(np.sum(dist < cfg.on_edge_px)), int(np.sum(dist > cfg.off_edge_px))
+        return EdgeScore(on - cfg.off_edge_weight * off, on, off, int(shown.sum()))
+
+    def refine(self, pose: Rigid3) -> Rigid3:
+        """Give ``pose`` moved to bring the facet outlines onto the picture's edges."""
+        return _refine(self.camera_r, pose, self.model, self.maps(pose),
+                       self.config.evidence_cap_px)[0]  # fmt: skip

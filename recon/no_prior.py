@@ -4,31 +4,36 @@ The reference study's second method (NREL 2023): the facet-gap lines and their c
 (detect.hough_grid) are labelled with the design's gap lines, and PnP on the labelled
 crossings gives the pose from which the prediction pipeline (recon.predict) takes over.
 
-Every labelling the design allows is tried, on every reading of the picture: which image
-family runs along the trough (constant x: the row boundaries) and which across it
-(constant y: the column boundaries), each family's direction, its offset within the
-design's lines, and which image lines are not gaps (shadow edges, the receiver). Each
-gives a pose (SQPnP) from its own crossings; the best of those reproject every design
-crossing, take the image crossings they explain, and are fitted again to them. The
-labelling that explains the most crossings and predicts the fewest gap crossings that
-are not there wins; a pose needs crossings on three lines of each family, and eight of
-them (or half the design's, if fewer). The winner's gap lines must then lie on lines of
-the picture, of any of its readings (the thin gaps' reading has no outline).
+Labellings come two ways, on every reading of the picture. Every ordered labelling of
+the lines the design allows (which image family runs along the trough, each family's
+direction and offset, a few weak lines left out as shadow edges or the receiver; an even
+sample when there are very many) gives a pose by SQPnP from its own crossings, and the
+best are fitted again to every crossing they explain (recon.lattice_fit.candidates).
+And every four crossings of two lines per family, labelled with nearby design lines,
+give a pose that the crossings near its reprojection confirm (quad_starts): clutter that
+crosses many gaps spoils every ordered labelling, not a quad clear of it.
 
-The labellings live in recon.lattice_labels, their poses and scores in
-recon.lattice_fit; this module picks the winner and states its conventions.
+Crossings alone cannot judge: a pose has six unknowns, and a labelling a row or a column
+off fits its few crossings as well. The judge (:func:`judge`) is the whole design drawn
+from each pose, every facet edge against the picture's edges
+(recon.lattice_fit.EdgeEvidence): the best distinct pictures are refined by the chamfer
+fit, and the pose whose outlines lie on the most edges, less those it draws where there
+are none, wins. It must lead every other picture by ``tie_share``, else the view is
+refused as ambiguous (a wrong id is worse than no corner); it must put enough of its
+edges on the picture's, and explain some crossings.
 
 Two ambiguities are in the grid itself. A half turn of the collector about its centre
 gives the same picture of a symmetric design, and a labelling shifted by whole columns
-fits a partial view of a long collector as well as the true one. Both are scored
-explicitly from the winner; with no prior, ties are settled by convention: the camera on
-the +x side of the trough first, then the lowest columns. ``labelled_within_image`` and
-the message say when that happened; when the collector's ends are in view, the shifted
-labellings lose the crossings there and the columns are determined.
+fits a partial view of a long collector as well as the true one. The judge scores these
+relabellings of the winner; those that tie it are settled by convention: the camera on
+the +x side of the trough first, then the lowest columns. ``labelled_within_image``,
+``half_turn_by_convention`` and the message say when that happened; when the
+collector's ends or a module gap are in view, the shifted labellings lose edges there
+and the columns are determined.
 
-The pose is a start, not a verdict: on cluttered pictures (shadows, the receiver beside
-the vertex gap) a wrong labelling can fit, and the caller confirms the pose from the
-corners it predicts (recon.detect_image's acceptance and column check).
+The labellings live in recon.lattice_labels, their poses and scores in
+recon.lattice_fit; this module judges them and states the conventions. The caller still
+confirms the pose from the corners it predicts (recon.detect_image's acceptance).
 """
 
 from __future__ import annotations
@@ -37,7 +42,6 @@ import logging
 from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
-import cv2
 import numpy as np
 
 from detect.hough_grid import HoughGrid, HoughGridConfig, find_grids
@@ -45,11 +49,11 @@ from detect.preprocess import GreyImage
 from detect.settings import FromTable
 from recon.camera import Camera
 from recon.design import TroughDesign
-from recon.lattice_fit import LatticeFit, LatticeScorer, candidates, edge_share
-from recon.lattice_labels import DesignLattice, design_lattice
+from recon.lattice_fit import EdgeEvidence, EdgeScore, LatticeScorer, candidates, quad_starts
+from recon.lattice_labels import apart_px, design_lattice, lowest_column_in_view, relabellings
 from recon.transforms import Rigid3
 
-__all__ = ["NoPriorConfig", "NoPriorPose", "edge_share", "pose_without_prior"]
+__all__ = ["NoPriorConfig", "NoPriorPose", "judge", "pose_without_prior"]
 
 log = logging.getLogger(__name__)
 
@@ -75,14 +79,39 @@ class NoPriorConfig(FromTable):
     min_lines_each: int = 3  # ... on at least this many lines of each family
     max_rms_px: float = 1.0  # worse fits are not trusted
     min_facing_share: float = 0.8  # of the crossings seen from the mirror side
-    tie_margin: float = 1.0  # labellings scoring within this of the best are as good
     refits: int = 3  # reassociate-and-refit rounds per labelling
     max_dropped: int = 2  # image lines per family a labelling may leave out (beyond surplus)
     refine_best: int = 60  # labellings, best fitting their own crossings, scored in full
-    # Of the gap lines the pose shows, on lines of the picture. Only a first sieve: on the
-    # bench, right poses score 0.50-0.90 (gaps hidden by the receiver, faint gaps), a wrong
-    # one 0.65; detect_image's confirmation from the corners is what drops wrong poses.
-    min_edge_share: float = 0.5
+    max_labellings: int = 6000  # per reading, an even sample of them if more (orbit: 5350)
+    # Four-crossing labellings (lattice_fit.quad_starts): lines and design lines at most
+    # this many apart, ...
+    quad_span: int = 2
+    quad_match_px: float = 6.0  # ... ranked by the crossings this near their reprojection,
+    quad_starts: int = 20  # ... this many best handed to the judge
+    # The judge: the design's facet edges drawn from each pose against the picture's
+    # edges (lattice_fit.EdgeEvidence), in reduced pixels.
+    points_per_edge: int = 8  # model points per facet edge
+    evidence_cap_px: float = 12.0  # distance-map cap: the chamfer fit's reach
+    on_edge_px: float = 1.5  # a model point this near an edge of its direction is on it
+    off_edge_px: float = 4.0  # ... this far, drawn where the picture has none
+    off_edge_weight: float = 0.5  # evidence lost per point off the edges
+    axis_bin_deg: float = 10.0  # poses whose axes turn less share the edge maps
+    refine_pictures: int = 6  # distinct pictures (best first) refined by the chamfer fit
+    same_picture_px: float = 3.0  # poses whose corners lie this near draw one picture
+    # A rival within this share of the best evidence explains the picture as well: a
+    # relabelling of the best (whole columns, the half turn) is a convention, any other
+    # pose makes the view ambiguous. On the bench the right pose leads a column shift by
+    # 8-20 % where the collector's end is in view, and ties it within 1 % where not.
+    tie_share: float = 0.04
+    # Of the model points the best pose shows, on edges: true poses on the bench 0.57 to
+    # 0.93 (et150-hard's motion blur the lowest, the rest 0.70 or more), wrong ones up to
+    # 0.55.
+    min_on_edge_share: float = 0.62
+    # Image crossings the judged pose explains (within match_px): the lattice's word on
+    # it, and the four-crossing labellings' least consensus. Right poses on the bench
+    # explain 4 (small-fast, 12 crossings in all) to 16; a wrong one that put 66 % of its
+    # edges on the picture's edges (small-fast view 2), 2.
+    min_explained: int = 4
 
 
 @dataclass(frozen=True)
@@ -109,8 +138,8 @@ class NoPriorPose:
     grid : HoughGrid
         The lattice found (reduced pixels).
     edge_share : float
-        Of the design's gap lines the pose puts in the picture, the share on its lines
-        (see :func:`edge_share`).
+        Of the design's facet-edge points the pose puts in the picture, the share on the
+        picture's edges (lattice_fit.EdgeScore.share).
     """
 
     pose: Rigid3 | None
@@ -122,76 +151,6 @@ class NoPriorPose:
     uv_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     grid: HoughGrid | None = None
     edge_share: float = float("nan")
-
-
-def _relabelled(fit: LatticeFit, lattice: DesignLattice, design: TroughDesign) -> list[Rigid3]:
-    """Give the starts of the labellings a picture cannot tell from ``fit``'s: its pose
-    with the collector moved by whole columns, half turned about its centre, or both.
-
-    A crossing relabelled k columns on lies ``y_m[iy + k] - y_m[iy]`` further along y,
-    so the camera that sees it where it was is moved back as much.
-    """
-    y_mid = 0.5 * (design.y_edges_m[0, 0] + design.y_edges_m[-1, 1])
-    half = Rigid3(np.diag([-1.0, -1.0, 1.0]), np.array([0.0, 2.0 * y_mid, 0.0]))
-    n_y = len(lattice.y_m)
-    out = []
-    for turn in (Rigid3.identity(), half):
-        base = fit.pose * turn
-        iy = fit.design_ij[:, 1] if turn is not half else n_y - 1 - fit.design_ij[:, 1]
-        for k in range(-int(iy.min()), n_y - int(iy.max())):
-            if k == 0 and turn is not half:
-                continue
-            step = float(np.mean(lattice.y_m[iy + k] - lattice.y_m[iy]))
-            out.append(base * Rigid3(np.eye(3), np.array([0.0, -step, 0.0])))
-    return out
-
-
-def _tied(
-    best: LatticeFit, scorer: LatticeScorer, lattice: DesignLattice, design: TroughDesign,
-    config: NoPriorConfig,
-) -> list[LatticeFit]:  # fmt: skip
-    """Give the best labelling and those a column shift or the half turn away that fit as
-    well (within ``tie_margin`` of its score).
-
-    A shifted labelling that explains more than ``best`` replaces it (the labellings
-    scored in full are a sample), and its neighbours are tried in turn.
-    """
-    for _ in range(len(lattice.y_m)):
-        fits = [best]
-        for start in _relabelled(best, lattice, design):
-            fit = scorer.fit(start)
-            if fit is not None and fit.rms_px <= config.max_rms_px:
-                fits.append(fit)
-        top = max(fits, key=lambda f: (f.score, -f.rms_px))
-        if top.score <= best.score + config.tie_margin:
-            return [f for f in fits if f.score >= best.score - config.tie_margin]
-        best = top
-    return [best]
-
-
-def _best_first(labelled: tuple[HoughGrid, list[LatticeFit]]) -> tuple[float, float]:
-    """Give the sort key of a reading by its best labelling (none: last)."""
-    fits = labelled[1]
-    return (-fits[0].score, fits[0].rms_px) if fits else (np.inf, np.inf)
-
-
-def _convention(fit: LatticeFit) -> tuple[bool, int]:
-    """Give the sort key of the conventional labelling: camera on the +x side, then the
-    lowest columns."""
-    return bool(fit.pose.centre()[0] < 0), int(fit.design_ij[:, 1].min())
-
-
-def _refine_full(
-    camera: Camera, points_world: np.ndarray, uv_px: np.ndarray, pose: Rigid3
-) -> tuple[Rigid3, float]:
-    """Give the pose refitted in full-resolution raw pixels (with distortion), and its RMS."""
-    obj = np.ascontiguousarray(points_world, np.float64).reshape(-1, 1, 3)
-    img = np.ascontiguousarray(uv_px, np.float64).reshape(-1, 1, 2)
-    rvec, tvec = pose.rotvec().reshape(3, 1), pose.translation.reshape(3, 1).copy()
-    rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.matrix(), camera.dist_coeffs(), rvec, tvec)
-    out = Rigid3.from_rotvec(rvec.reshape(3), tvec.reshape(3))
-    rms = float(np.sqrt(np.mean(np.sum((camera.project_world(points_world, out) - uv_px) ** 2, 1))))
-    return out, rms
 
 
 def pose_without_prior(
@@ -215,7 +174,9 @@ def pose_without_prior(
     Returns
     -------
     NoPriorPose
-        ``pose`` None, with the reason in ``message``, when no grid or no labelling fits.
+        ``pose`` None, with the reason in ``message``, when no grid or no labelling fits,
+        or when two poses that are not relabellings of each other explain the picture's
+        edges about as well (ambiguous: refused, never guessed).
     """
     camera_r = camera.scaled(grey.factor)
     grids = find_grids(grey.reduced, camera_r.matrix(), camera_r.dist_coeffs(), config.grid)
@@ -225,56 +186,143 @@ def pose_without_prior(
     n_design = len(lattice.x_m) * len(lattice.y_m)
     least = min(config.min_points, int(np.ceil(config.min_points_share * n_design)))
     config = replace(config, min_points=least)
-    # Each reading of the picture is labelled; the one whose best labelling explains the
-    # most is kept.
-    labelled = [(g, candidates(g, LatticeScorer(g, camera_r, design, lattice, config), lattice,
-                                config)) for g in grids if g.found]  # fmt: skip
-    grid, fits = min(labelled, key=_best_first)
-    if not fits:
-        grid = max((g for g, _ in labelled), key=len)
+    found = [g for g in grids if g.found]
+    starts = []
+    for g in found:
+        scorer = LatticeScorer(g, camera_r, design, lattice, config)
+        starts += [f.pose for f in candidates(g, scorer, lattice, config)]
+        starts += quad_starts(g, scorer, lattice, config)
+    grid = max(found, key=len)
+    if not starts:
         return NoPriorPose(
             None,
             f"no labelling of the {len(grid)} gap crossings fits the design "
             f"({len(grid.lines[0])} x {len(grid.lines[1])} lines)",
             grid=grid,
         )
-    scorer = LatticeScorer(grid, camera_r, design, lattice, config)
-    tied = _tied(fits[0], scorer, lattice, design, config)
-    best = min(tied, key=_convention)
-    half_turn = any(_convention(f)[0] != _convention(best)[0] for f in tied)
-    shifted = any(
-        _convention(f)[0] == _convention(best)[0] and _convention(f)[1] != _convention(best)[1]
-        for f in tied
-    )
-    points = lattice.points(best.design_ij[:, 0], best.design_ij[:, 1])
-    uv_full = (grid.uv_px[best.obs] + 0.5) / grey.factor - 0.5
-    pose, rms = _refine_full(camera, points, uv_full, best.pose)
-    # Against every reading's lines: the collector's outer edges are lines of the
-    # mirrors-against-ground readings, not of the thin gaps'.
-    union = np.bitwise_or.reduce([g.lines_px for g, _ in labelled if g.lines_px is not None])
-    share = edge_share(grid, camera_r, design, lattice, best.pose, union)
-    if share < config.min_edge_share:
+    evidence = EdgeEvidence(grey.reduced, camera_r, design, config)
+    judged = judge(evidence, starts, config)
+    if isinstance(judged, str):
+        return NoPriorPose(None, judged, grid=grid)
+    best, score, shifted, half_turn = judged
+    # The crossings the pose explains, of the reading that explains most: the pose's
+    # evidence in the lattice's terms (and its full-resolution RMS).
+    matched = [(g, LatticeScorer(g, camera_r, design, lattice, config).explained(best))
+               for g in found]  # fmt: skip
+    grid, (obs, ij) = max(matched, key=lambda m: len(m[1][0]))
+    if len(obs) < config.min_explained:
         return NoPriorPose(
             None,
-            f"the best labelling ({len(best.obs)} of {len(grid)} gap crossings) puts only "
-            f"{share:.0%} of the gap lines on lines of the picture",
+            f"the best labelling by the facet edges ({score.on_edge} of {score.shown} points "
+            f"on the picture's edges) explains only {len(obs)} of the {len(grid)} gap "
+            f"crossings (a right pose {config.min_explained} or more)",
             grid=grid,
-            edge_share=share,
         )
-    message = _message(len(best.obs), len(grid), rms, shifted, half_turn, best)
+    points = lattice.points(ij[:, 0], ij[:, 1])
+    uv_full = (grid.uv_px[obs] + 0.5) / grey.factor - 0.5
+    rms = _rms_full(camera, points, uv_full, best)
+    low = lowest_column_in_view(best, design, camera_r)
+    message = _message(len(obs), len(grid), score, shifted, half_turn, low)
     log.debug("no prior: %s", message)
-    return NoPriorPose(pose, message, shifted, half_turn, rms, points, uv_full, grid, share)
+    return NoPriorPose(best, message, shifted, half_turn, rms, points, uv_full, grid, score.share)
 
 
-def _message(
-    n: int, found: int, rms_px: float, shifted: bool, half_turn: bool, fit: LatticeFit
-) -> str:
+def judge(
+    evidence: EdgeEvidence, starts: list[Rigid3], config: NoPriorConfig
+) -> tuple[Rigid3, EdgeScore, bool, bool] | str:
+    """Give the pose whose facet outlines explain the picture's edges best, its score, and
+    whether a column shift or the half turn of it explains them as well; or why none is
+    trusted.
+
+    The starts are scored; the best of each distinct picture (at most
+    ``refine_pictures``), at its best relabelling, is refined by the chamfer fit and
+    scored again. A rival picture within ``tie_share`` of the best that is no relabelling
+    of it makes the view ambiguous; a relabelling of the best that ties is a convention
+    (the camera on the +x side, then the lowest columns, win), and one that scores
+    better replaces it.
+    """
+    design, camera_r = evidence.design, evidence.camera_r
+    scored = sorted(((evidence.score(p), p) for p in starts), key=lambda r: -r[0].value)
+    seen: list[Rigid3] = []
+    pictures: list[tuple[EdgeScore, Rigid3]] = []
+    for score, pose in scored:
+        if len(seen) == config.refine_pictures or not np.isfinite(score.value):
+            break
+        if any(apart_px(camera_r, pose, p, design) <= config.same_picture_px for p in seen):
+            continue
+        seen.append(pose)
+        # A labelling a few columns off draws the right lattice in the wrong place.
+        options = [pose] + [p for p, _, _ in relabellings(pose, design, camera_r)]
+        start = max(options, key=lambda p: evidence.score(p).value)
+        refined = evidence.refine(start)
+        pictures.append((evidence.score(refined), refined))
+    if not pictures:
+        return "no labelling shows the collector's face"
+    pictures.sort(key=lambda r: -r[0].value)
+    score, best = pictures[0]
+    for _ in range(design.n_cols):
+        labelled = [
+            (evidence.score(p), p, t, k) for p, t, k in relabellings(best, design, camera_r)
+        ]
+        top = max(labelled, key=lambda r: r[0].value, default=None)
+        if top is None or top[0].value <= score.value + _tie(score, config):
+            break
+        best = evidence.refine(top[1])
+        score = evidence.score(best)
+    else:
+        return "no labelling settles: whole-column shifts keep explaining the picture better"
+    twins = [best] + [p for _, p, _, _ in labelled]
+    rivals = [
+        p for s, p in pictures[1:]
+        if s.value >= score.value - _tie(score, config)
+        and all(apart_px(camera_r, p, q, design) > config.same_picture_px for q in twins)
+    ]  # fmt: skip
+    if rivals:
+        return (
+            f"ambiguous: {len(rivals) + 1} poses that are not relabellings of each other "
+            f"put their facet edges on the picture's edges about as well (best "
+            f"{score.on_edge} of {score.shown} points): the view is refused"
+        )
+    if score.share < config.min_on_edge_share:
+        return (
+            f"the best labelling puts only {score.share:.0%} of its facet edges on the "
+            f"picture's edges (a right pose puts {config.min_on_edge_share:.0%} or more)"
+        )
+    ties = [(p, t) for s, p, t, _ in labelled if s.value >= score.value - _tie(score, config)]
+    chosen = min([(best, False), *ties], key=lambda o: _convention(o[0], design, camera_r))[0]
+    shifted = any(not t for _, t in ties)
+    half_turn = any(t for _, t in ties)
+    return chosen, evidence.score(chosen), shifted, half_turn
+
+
+def _tie(score: EdgeScore, config: NoPriorConfig) -> float:
+    """Give how much less evidence than ``score`` still ties it."""
+    return config.tie_share * max(score.value, 0.0)
+
+
+def _convention(pose: Rigid3, design: TroughDesign, camera_r: Camera) -> tuple[bool, int]:
+    """Give the sort key of the conventional labelling: camera on the +x side, then the
+    lowest columns in view."""
+    return bool(pose.centre()[0] < 0), lowest_column_in_view(pose, design, camera_r)
+
+
+def _rms_full(camera: Camera, points_world: np.ndarray, uv_px: np.ndarray, pose: Rigid3) -> float:
+    """Give the reprojection RMS (full-resolution px) of points (N, 3) against (N, 2)."""
+    if not len(points_world):
+        return float("nan")
+    err = camera.project_world(points_world, pose) - uv_px
+    return float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+
+
+def _message(n: int, found: int, score: EdgeScore, shifted: bool, half_turn: bool, low: int) -> str:
     """Give what a pose was found from and which of its ids are a convention."""
-    parts = [f"pose from {n} of {found} gap crossings, RMS {rms_px:.2f} px"]
-    low = int(fit.design_ij[:, 1].min())
+    parts = [
+        f"pose from the facet edges ({score.on_edge} of {score.shown} points on the "
+        f"picture's edges), {n} of {found} gap crossings"
+    ]
     if shifted:
         parts.append(
-            f"columns labelled within the image (the lowest in view called boundary {low}): "
+            f"columns labelled within the image (the lowest in view called column {low}): "
             "whole-column shifts fit as well, the ids along the trough are a convention"
         )
     else:

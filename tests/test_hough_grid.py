@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 
 from detect.hough_crossings import lattice_crossings
-from detect.hough_grid import HoughGridConfig, find_grid, find_grids
+from detect.hough_grid import HoughGrid, HoughGridConfig, find_grid
 from detect.hough_masks import orientation
 from detect.preprocess import grey_from_array, grey_from_bytes, noise_sigma
 from recon.detect_image import detect_image
-from recon.lattice_labels import design_lattice
-from recon.no_prior import NoPriorConfig, edge_share, pose_without_prior
+from recon.lattice_fit import EdgeEvidence, EdgeScore
+from recon.lattice_labels import column_period, design_lattice, quad_hypotheses
+from recon.no_prior import NoPriorConfig, judge, pose_without_prior
 from recon.transforms import Rigid3
 from scenes.config import load_scene, scene_from_dict
 from scenes.scene import build_scene, corner_truth, render_image
@@ -238,25 +239,62 @@ def test_crossing_of_two_curves_of_one_gap_is_kept():
     assert np.abs(uv - np.round(uv)).max() < 0.6  # on the drawn pixels' lines
 
 
-def test_edge_share_against_every_reading():
+def test_edge_evidence_of_the_true_pose_and_its_shifts():
     scene = _scene()
     grey = grey_from_bytes(render_image(scene, 0), "v0")
     camera_r = scene.camera.scaled(grey.factor)
-    grids = [g for g in find_grids(grey.reduced, camera_r.matrix(), camera_r.dist_coeffs())
-             if g.found]  # fmt: skip
-    assert len(grids) >= 2
-    union = np.bitwise_or.reduce([g.lines_px for g in grids])
-    lattice = design_lattice(scene.design, NoPriorConfig().merge_gap_m)
+    evidence = EdgeEvidence(grey.reduced, camera_r, scene.design, NoPriorConfig())
     true = scene.cam_from_world[0]
-    own = [edge_share(g, camera_r, scene.design, lattice, true) for g in grids]
-    every = edge_share(grids[0], camera_r, scene.design, lattice, true, union)
-    # No reading has every line of the true pose (measured 0.82 and 0.99); all have.
-    assert 0.95 <= every <= 1.0
-    assert min(own) < every - 0.1 and max(own) <= every
-    # Half a column along, the gap lines run between the picture's lines (measured 0.40).
+    right = evidence.score(true)
+    # Most facet-edge points lie on the render's edges, none far off (measured 154 of
+    # 192, none off).
+    assert 0.7 <= right.share <= 1.0 and right.shown >= 150
+    assert right.off_edge <= 5
     pitch = scene.design.y_edges_m[1, 0] - scene.design.y_edges_m[0, 0]
-    off = true * Rigid3(np.eye(3), np.array([0.0, 0.5 * pitch, 0.0]))
-    assert 0.1 < edge_share(grids[0], camera_r, scene.design, lattice, off, union) < 0.5
+    for k in (0.5, 1.0):
+        off = evidence.score(true * Rigid3(np.eye(3), np.array([0.0, k * pitch, 0.0])))
+        assert off.value < 0.7 * right.value  # measured 0.35 and 0.55 of it
+    # The chamfer fit brings a start 1 cm and 0.3 degrees off (8 px; half a gap, 2 cm,
+    # is another basin: the neighbour's edge) back onto the edges.
+    start = Rigid3.from_rotvec(np.array([0.0, 0.005, 0.0]), np.array([0.01, 0.0, 0.0])) * true
+    assert np.median(_corner_errors(scene, 0, start, Rigid3.identity())) > 5.0
+    err = _corner_errors(scene, 0, evidence.refine(start), Rigid3.identity())
+    assert np.median(err) < 1.0 and err.max() < 2.0  # px (measured 0.4 and 1.0)
+
+
+class _StubEvidence:
+    """Evidence of made-up scores by the camera's x (a pose's picture), refine a no-op."""
+
+    def __init__(self, values: dict[float, float], camera_r, design) -> None:
+        self.values, self.camera_r, self.design = values, camera_r, design
+
+    def score(self, pose: Rigid3) -> EdgeScore:
+        value = self.values.get(round(float(pose.centre()[0]), 2), 0.0)
+        return EdgeScore(value, int(value), 0, 100)
+
+    def refine(self, pose: Rigid3) -> Rigid3:
+        return pose
+
+
+def test_judge_refuses_two_pictures_that_explain_the_edges_alike():
+    scene = _scene()
+    camera_r = scene.camera.scaled(0.5)
+    true = scene.cam_from_world[0]
+    # Moved 0.3 m across the trough: another picture, not a relabelling of the first.
+    moved = true * Rigid3(np.eye(3), np.array([0.3, 0.0, 0.0]))
+    x_true, x_moved = (round(float(p.centre()[0]), 2) for p in (true, moved))
+    config = NoPriorConfig()
+    alike = _StubEvidence({x_true: 90.0, x_moved: 88.0}, camera_r, scene.design)
+    verdict = judge(alike, [true, moved], config)
+    assert isinstance(verdict, str) and verdict.startswith("ambiguous")
+    # A clear lead (a rival at 80 % of it) is taken.
+    clear = _StubEvidence({x_true: 90.0, x_moved: 72.0}, camera_r, scene.design)
+    pose, score, _, _ = judge(clear, [moved, true], config)
+    assert score.value == 90.0 and np.allclose(pose.centre(), true.centre())
+    # Too few points on edges is refused even with no rival.
+    weak = _StubEvidence({x_true: 50.0}, camera_r, scene.design)
+    verdict = judge(weak, [true], config)
+    assert isinstance(verdict, str) and "50%" in verdict
 
 
 def _label_errors(scene, index: int, result) -> np.ndarray:
@@ -295,3 +333,35 @@ def test_no_prior_end_to_end_small_fast():
     assert 15 <= len(errors) <= 24  # of the 24 corners (measured 22)
     assert errors.max() < 2.0  # no wrong id (a wrong id is a facet, 50 px or more, away)
     assert 0.01 < np.median(errors) < 0.5  # measured 0.06 px
+
+
+def test_column_period_of_modules():
+    # Evenly spaced gaps: every labelling a column along is the same pose moved.
+    assert column_period(np.array([0.0, 0.61, 1.23, 1.85, 2.47])) == 1
+    # Modules of 3 columns, their gaps wider: the pattern repeats every 3 lines (the
+    # collector's end steps, edge to first gap, do not count).
+    steps = [0.605, 0.62, 0.7, 0.7, 0.62, 0.7, 0.7, 0.62, 0.605]
+    assert column_period(np.concatenate([[0.0], np.cumsum(steps)])) == 3
+
+
+def test_quad_hypotheses_hold_the_true_labelling():
+    # A 4 x 4 image lattice of the small design (3 x 4 lines) whose family-0 line 1 is
+    # clutter (a receiver edge) crossing every column line.
+    lattice = design_lattice(build_scene(scene_from_dict(SCENE)).design, 0.5)
+    ij = np.array([(i, j) for i in range(4) for j in range(4)])
+    empty = np.zeros((16, 2))
+    grid = HoughGrid((np.zeros((4, 2)), np.zeros((4, 2))), empty, empty, ij)
+    quads = quad_hypotheses(grid, lattice, 2)
+    labelled = [
+        {(*map(int, grid.lattice_ij[k]), *map(int, lab))
+         for k, lab in zip(obs, labels, strict=True)}
+        for obs, labels in quads
+    ]  # fmt: skip
+    # Image lines 0 and 2 of family 0 are design rows' lines 0 and 1 (the clutter line
+    # between them left out); column lines are labelled from the design's middle (1).
+    true = ((0, 0, 0, 1), (2, 0, 1, 1), (0, 1, 0, 2), (2, 1, 1, 2))
+    assert set(true) in labelled
+    # Every quad is four crossings of two lines per family, two design lines per axis.
+    for obs, labels in quads:
+        assert len(set(grid.lattice_ij[obs, 0])) == 2 and len(set(grid.lattice_ij[obs, 1])) == 2
+        assert len(set(labels[:, 0])) == 2 and len(set(labels[:, 1])) == 2
