@@ -81,6 +81,10 @@ class DetectConfig:
     contour_pass: bool = True  # a first pass reading corners from contours (the study's)
     contours: ContourConfig = field(default_factory=ContourConfig)
     contour_huber_px: float = 2.0  # its corners are good to about a pixel
+    # ... and its pose is used only if the median corner lies this near it (px): 2.4-5 px
+    # on the orbit and lawnmower views, 20-40 px on et150-hard's, where it was worse
+    # than the coarse pose it started from.
+    contour_max_median_px: float = 8.0
 
     @classmethod
     def from_dict(cls, data: dict) -> DetectConfig:
@@ -140,7 +144,11 @@ def _fine(
             grey.full, camera, design, pose, config.predict, config.contours,
             config.contour_huber_px,
         )  # fmt: skip
-        if result.pose is not None:
+        residual = result.residual_px[np.isfinite(result.residual_px)]
+        # Where the contours do not give the facets (low sun, haze: Otsu splits a facet
+        # by its shadows and reflections), their corners scatter by tens of pixels and
+        # the refit pose is worse than the start; it is taken only if its corners agree.
+        if result.pose is not None and np.median(residual) <= config.contour_max_median_px:
             pose = result.pose
     result = None
     for i, search in enumerate(config.search_px):

@@ -88,6 +88,28 @@ def test_facets_cut_by_the_image_border_are_measured(tmp_path, conditions, low, 
     assert low <= np.median(errs) < high
 
 
+def test_contours_that_scatter_do_not_move_the_pose(tmp_path, monkeypatch):
+    # On a hazy, low-sun image the contours split facets by their shadows and the corners
+    # they give scatter by tens of pixels (et150-hard), here 40 px about a 15 px bias: their
+    # pose is not taken.
+    import recon.measure_pass as measure_pass_module
+
+    real = measure_pass_module.contour_corners
+
+    def scattered(image, uv_px, *args):
+        uv, found = real(image, uv_px, *args)
+        rng = np.random.default_rng(3)
+        return uv + 15.0 + rng.normal(0.0, 40.0, uv.shape), found
+
+    monkeypatch.setattr(measure_pass_module, "contour_corners", scattered)
+    scene = small_scene()
+    errs, wrong, visible, skipped = _errors(scene, 0, tmp_path)
+    assert not skipped
+    assert wrong == 0
+    assert len(errs) >= 0.8 * visible
+    assert np.median(errs) < 0.3
+
+
 def test_one_confidence_threshold_sets_what_is_reported():
     scene = small_scene(noise=0.1, shot_noise=0.05, blur_px=2.0)
     grey = grey_from_bytes(render_image(scene, 0), "view 0")
