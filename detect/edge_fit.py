@@ -131,19 +131,23 @@ def sample_linear(
 
 @dataclass(frozen=True)
 class _Step:
-    """A blurred unit step at the samples (M, W): its value, the normal density there and
-    the standardised distance ``u = (s - centre) / sigma``."""
+    """A blurred unit step at the samples (M, W): its value, the normal density there, the
+    standardised distance ``u = (s - centre) / sigma`` and its Taylor series' terms."""
 
     phi: np.ndarray
     pdf: np.ndarray
     u: np.ndarray
+    terms: tuple[np.ndarray, np.ndarray, np.ndarray]
 
     @classmethod
     def at(cls, s: np.ndarray, centre: np.ndarray, sigma: np.ndarray) -> _Step:
         """Give the step at ``centre`` (M, 1) of blur ``sigma`` (M, 1) at ``s`` (M, W)."""
-        u = (s - centre) / sigma
-        phi = 0.5 * (1.0 + erf((s - centre) / (np.sqrt(2.0) * sigma)))
-        return cls(phi, np.exp(-0.5 * u * u) * (1.0 / np.sqrt(2.0 * np.pi)), u)
+        off = s - centre
+        u = off / sigma
+        phi = 0.5 * (1.0 + erf(off / (np.sqrt(2.0) * sigma)))
+        u2 = u * u
+        terms = (0.5 * u, (u2 - 1.0) / 6.0, (u2 - 3.0) * u / 24.0)
+        return cls(phi, np.exp(-0.5 * u2) * (1.0 / np.sqrt(2.0 * np.pi)), u, terms)
 
     def shifted(self, a: np.ndarray) -> np.ndarray:
         """Give the step at ``u - a`` for small ``a`` ((M, 1) or (M, W), below 0.06).
@@ -153,24 +157,17 @@ class _Step:
         and more; 3e-12 at 0.05 px) at a fraction of erf's cost, so the differences are
         those of erf itself (tests/test_detect_units.py).
         """
-        u = self.u
-        u2 = u * u
-        series = 1.0 + a * (0.5 * u + a * ((u2 - 1.0) / 6.0 + a * (u2 * u - 3.0 * u) / 24.0))
-        return self.phi - a * self.pdf * series
-
-
-def _basis(phi1: np.ndarray, phi2: np.ndarray | None) -> np.ndarray:
-    """Give the model's basis functions (M, P, W) from the edges' steps (M, W): this facet
-    and beyond (P = 2, a step), or this facet, the gap and the next facet (P = 3)."""
-    p = 2 if phi2 is None else 3
-    out = np.empty((phi1.shape[0], p, phi1.shape[1]))
-    out[:, 0] = 1.0 - phi1
-    if phi2 is None:
-        out[:, 1] = phi1
-    else:
-        np.subtract(phi1, phi2, out=out[:, 1])
-        out[:, 2] = phi2
-    return out
+        t1, t2, t3 = self.terms
+        # phi(u - a) = phi - a pdf (1 + a (t1 + a (t2 + a t3))), in place.
+        out = t3 * a
+        out += t2
+        out *= a
+        out += t1
+        out *= a
+        out += 1.0
+        out *= a
+        out *= self.pdf
+        return np.subtract(self.phi, out, out=out)
 
 
 def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -196,23 +193,53 @@ def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([(z0 - l10 * x1 - l20 * x2) / l00, x1, x2], axis=1)
 
 
-def _residual(yw: np.ndarray, w: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Give the row-wise dot products (M,) of ``a`` and ``b`` (M, W)."""
+    return np.einsum("ij,ij->i", a, b)
+
+
+def _residual(
+    yw: np.ndarray, w: np.ndarray, phi1: np.ndarray, phi2: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
     """Give the weighted residuals (M, W) of ``yw`` (M, W, the profiles times their
-    weights ``w``, 0 or 1) after the linear least-squares levels (M, P) on ``basis``
-    (M, P, W), and those levels."""
-    # Weights of 0 or 1: the weighted basis is its own square root, and the weighted
-    # model is the weighted basis's.
-    bw = basis * w[:, None, :]
-    normal = bw @ bw.transpose(0, 2, 1) + 1e-9 * np.eye(basis.shape[1])
-    coef = _solve_spd(normal, (bw @ yw[..., None])[..., 0])
-    return (coef[:, None, :] @ bw)[:, 0] - yw, coef
+    weights ``w``, 0 or 1) after the linear least-squares levels (M, P) on the model's
+    basis, and those levels.
+
+    The basis comes from the edges' steps ``phi1``, ``phi2`` (M, W): this facet and
+    beyond (1 - phi1, phi1; P = 2, a step), or this facet, the gap and the next facet
+    (1 - phi1, phi1 - phi2, phi2; P = 3). Its normal equations are summed from the
+    steps' own products (a weight of 0 or 1 is its own square): a third of the cost of
+    a batched matmul on the basis, the same to 1e-13.
+    """
+    p = phi1 * w
+    sw, sp, spp, spy = _dot(w, w), _dot(p, w), _dot(p, p), _dot(p, yw)
+    syw = _dot(yw, w)
+    if phi2 is None:
+        normal = np.empty((len(p), 2, 2))
+        normal[:, 0, 0] = sw - 2.0 * sp + spp + 1e-9
+        normal[:, 0, 1] = normal[:, 1, 0] = sp - spp
+        normal[:, 1, 1] = spp + 1e-9
+        coef = _solve_spd(normal, np.stack([syw - spy, spy], axis=1))
+        return coef[:, 0:1] * w + (coef[:, 1:2] - coef[:, 0:1]) * p - yw, coef
+    q = phi2 * w
+    sq, sqq, spq, sqy = _dot(q, w), _dot(q, q), _dot(p, q), _dot(q, yw)
+    normal = np.empty((len(p), 3, 3))
+    normal[:, 0, 0] = sw - 2.0 * sp + spp + 1e-9
+    normal[:, 0, 1] = normal[:, 1, 0] = sp - sq - spp + spq
+    normal[:, 0, 2] = normal[:, 2, 0] = sq - spq
+    normal[:, 1, 1] = spp - 2.0 * spq + sqq + 1e-9
+    normal[:, 1, 2] = normal[:, 2, 1] = spq - sqq
+    normal[:, 2, 2] = sqq + 1e-9
+    coef = _solve_spd(normal, np.stack([syw - spy, spy - sqy, sqy], axis=1))
+    c0, c1, c2 = coef[:, 0:1], coef[:, 1:2], coef[:, 2:3]
+    return c0 * w + (c1 - c0) * p + (c2 - c1) * q - yw, coef
 
 
 def _residuals(
     yw: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, two: bool, step: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Give the residuals (M, W) at ``theta`` (M, T) and their forward differences along
-    each parameter, (M, W, T), for moves of ``step``.
+    each parameter, (M, T, W), for moves of ``step``.
 
     theta holds (edge, log sigma) for a step, (edge, width, log sigma) for a gap; ``yw``
     and ``w`` are :func:`_residual`'s, ``s`` (M, W) the samples' positions. The steps at
@@ -222,17 +249,18 @@ def _residuals(
     sigma = np.exp(theta[:, -1])[:, None]
     near = _Step.at(s, theta[:, 0:1], sigma)
     far = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma) if two else None
-    r0, _ = _residual(yw, w, _basis(near.phi, far.phi if two else None))
+    r0, _ = _residual(yw, w, near.phi, far.phi if two else None)
     # The edge moves both steps; the width moves the far one; the blur scales u.
     a_edge = step / sigma
     shrink = 1.0 - np.exp(-step)
-    moved = [(near.shifted(a_edge), far.shifted(a_edge) if two else None)]
+    far_moved = far.shifted(a_edge) if two else None
+    moved = [(near.shifted(a_edge), far_moved)]
     if two:
-        moved.append((near.phi, far.shifted(a_edge)))
+        moved.append((near.phi, far_moved))
     moved.append((near.shifted(near.u * shrink), far.shifted(far.u * shrink) if two else None))
-    jac = np.empty((*r0.shape, theta.shape[1]))
+    jac = np.empty((r0.shape[0], theta.shape[1], r0.shape[1]))
     for k, (phi1, phi2) in enumerate(moved):
-        jac[..., k] = (_residual(yw, w, _basis(phi1, phi2))[0] - r0) / step
+        jac[:, k] = (_residual(yw, w, phi1, phi2)[0] - r0) / step
     return r0, jac
 
 
@@ -336,9 +364,12 @@ def fit_window_profiles(
     step = 1e-3
     for _ in range(config.iterations):
         r0, jac = _residuals(yw, w, s, theta, two, step)
-        jac_t = jac.transpose(0, 2, 1)
-        jtj = jac_t @ jac + 1e-9 * np.eye(theta.shape[1])
-        jtr = jac_t @ r0[..., None]
+        jtj = np.empty((m, theta.shape[1], theta.shape[1]))
+        for i in range(theta.shape[1]):
+            for j in range(i + 1):
+                jtj[:, i, j] = jtj[:, j, i] = _dot(jac[:, i], jac[:, j])
+        jtj += 1e-9 * np.eye(theta.shape[1])
+        jtr = np.stack([_dot(jac[:, i], r0) for i in range(theta.shape[1])], axis=1)
         if prior:
             # One more residual, (width - design) / sd in units of the data's RMS.
             rms = np.sqrt((r0**2).sum(axis=1) / np.maximum(n_used - 5.0, 1.0))
@@ -348,8 +379,8 @@ def fit_window_profiles(
                 sd = sd * np.maximum(1.0, width0 / (config.width_prior_free_sigmas * blur)) ** 2
             scale = config.width_prior_weight * rms / sd
             jtj[:, 1, 1] += scale**2
-            jtr[:, 1, 0] += scale**2 * (theta[:, 1] - width0)
-        delta = -_solve_spd(jtj, jtr[..., 0])
+            jtr[:, 1] += scale**2 * (theta[:, 1] - width0)
+        delta = -_solve_spd(jtj, jtr)
         if two:
             # A gap narrower than the blur trades width against depth: keep its design
             # width there (the centre line is still fitted), free it where it is wide.
@@ -360,7 +391,7 @@ def fit_window_profiles(
     sigma = np.exp(theta[:, -1])[:, None]
     phi1 = _Step.at(s, theta[:, 0:1], sigma).phi
     phi2 = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma).phi if two else None
-    r, levels = _residual(yw, w, _basis(phi1, phi2))
+    r, levels = _residual(yw, w, phi1, phi2)
     n = np.maximum(w.sum(axis=1), 1.0)
     rms = np.sqrt((r**2).sum(axis=1) / n)
     sigma = np.exp(theta[:, -1])
