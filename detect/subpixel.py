@@ -142,7 +142,7 @@ def measure_gap_lines(
     # the search window (a band of each row).
     index, in_band = _band(s_px, centre_pred, np.full(m, float(search_px)))
     in_search = in_band & (np.abs(s_px[index] - centre_pred[:, None]) <= search_px)
-    deviation = np.take_along_axis(smooth, index, axis=1) - row_median(smooth)[:, None]
+    deviation = _take_rows(smooth, index) - row_median(smooth)[:, None]
     at = np.argmax(np.where(in_search, np.abs(deviation), -1.0), axis=1)
     dark = np.where(deviation[np.arange(m), at] <= 0, 1.0, -1.0)
     # (No sample in the window: the row's first, as an argmax over the whole row gave.)
@@ -155,7 +155,7 @@ def measure_gap_lines(
         # of each row (half of it or less) is read instead of the whole.
         index, in_band = _band(s_px, centre, half + 3.0)
         s = s_px[index]
-        values = np.take_along_axis(profiles, index, axis=1)
+        values = _take_rows(profiles, index)
         rel = s - centre[:, None]
         left = (rel < -half[:, None]) & (rel >= -half[:, None] - 3.0) & in_band
         right = (rel > half[:, None]) & (rel <= half[:, None] + 3.0) & in_band
@@ -210,6 +210,13 @@ def measure_steps(
     return EdgeOffsets(centre, contrast, valid)
 
 
+def _take_rows(values: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """Give ``np.take_along_axis(values, index, axis=1)`` for (M, S) ``values`` and (M, B)
+    ``index``, by one flat take (a quarter of its cost)."""
+    offsets = np.arange(0, values.size, values.shape[1])[:, None] if values.size else 0
+    return np.take(np.ascontiguousarray(values).reshape(-1), index + offsets)
+
+
 def _band(s_px: np.ndarray, centre: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Give the indices (M, B) into ``s_px`` (S,, ascending) of each row's samples within
     ``reach`` (M,) of ``centre`` (M,) and a sample more on either side, padded to the
@@ -236,7 +243,7 @@ def _window_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     start = np.argmax(mask, axis=1)
     idx = start[:, None] + np.minimum(np.arange(width)[None, :], np.maximum(count - 1, 0)[:, None])
     idx = np.clip(idx, 0, values.shape[1] - 1)
-    block = np.take_along_axis(values, idx, axis=1)
+    block = _take_rows(values, idx)
     out = row_median(block)
     return np.where(count > 0, out, np.nan)
 
