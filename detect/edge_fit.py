@@ -102,7 +102,7 @@ def sample_linear(
     image : (H, W) uint8 ndarray
     centre_uv_px, normal : (M, 2) ndarray
     s_px : (S,) or (M, S) ndarray
-        Shared by every profile, or each profile's own.
+        Shared by every profile, or each profile's own (ascending).
     lut : (256,) ndarray
 
     Returns
@@ -114,10 +114,19 @@ def sample_linear(
     s_px = np.atleast_2d(s_px)  # (1, S) or (M, S)
     x = centre_uv_px[:, 0:1] + s_px * normal[:, 0:1]
     y = centre_uv_px[:, 1:2] + s_px * normal[:, 1:2]
-    inside = (x >= 0) & (y >= 0) & (x <= w - 1) & (y <= h - 1)
-    x0 = np.clip(np.floor(x), 0, w - 2).astype(np.intp)
-    y0 = np.clip(np.floor(y), 0, h - 2).astype(np.intp)
-    fx, fy = np.clip(x - x0, 0, 1), np.clip(y - y0, 0, 1)
+    # A profile's samples lie between its ends (s ascends along it): only profiles with
+    # an end outside the image can have samples outside it.
+    ends_x, ends_y = x[:, [0, -1]], y[:, [0, -1]]
+    ends_in = (ends_x >= 0) & (ends_y >= 0) & (ends_x <= w - 1) & (ends_y <= h - 1)
+    cut = np.flatnonzero(~ends_in.all(axis=1))
+    # Inside the image, truncation is the floor; the last row and column read the pair
+    # before them (with a weight of 1 on the last).
+    x0 = np.minimum(x.astype(np.intp), w - 2)
+    y0 = np.minimum(y.astype(np.intp), h - 2)
+    if len(cut):
+        x0[cut] = np.clip(np.floor(x[cut]), 0, w - 2).astype(np.intp)
+        y0[cut] = np.clip(np.floor(y[cut]), 0, h - 2).astype(np.intp)
+    fx, fy = x - x0, y - y0
     # Flat indices: one gather per neighbour, several times quicker than image[y, x].
     flat = image.reshape(-1)
     i00 = y0 * w + x0
@@ -126,7 +135,11 @@ def sample_linear(
     v10 = lut[flat[i00 + w]]
     v11 = lut[flat[i00 + (w + 1)]]
     out = (v00 * (1 - fx) + v01 * fx) * (1 - fy) + (v10 * (1 - fx) + v11 * fx) * fy
-    return np.where(inside, out, np.nan)
+    if len(cut):
+        xc, yc = x[cut], y[cut]
+        outside = ~((xc >= 0) & (yc >= 0) & (xc <= w - 1) & (yc <= h - 1))
+        out[cut] = np.where(outside, np.nan, out[cut])
+    return out
 
 
 @dataclass(frozen=True)
