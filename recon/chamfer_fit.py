@@ -74,17 +74,19 @@ class _DistanceMap:
         inside = _inside(uv_px, *self.size)
         out = np.zeros((len(uv_px), 3), np.float64)
         for k, mine in enumerate((along, ~along)):
-            pick = inside & mine
-            if not pick.any():
+            pick = np.flatnonzero(inside & mine)
+            if not len(pick):
                 continue
             # The point and its four neighbours a pixel away in one remap: central
             # differences of the bilinear map, the slope the least squares sees. One
             # channel at a time: OpenCV interpolates a single float channel exactly, and
             # several on a 1/32 px grid.
-            uv = uv_px[pick].astype(np.float32)[None] + _NEIGHBOURS_PX[:, None]
-            d = cv2.remap(self.maps[k], uv[..., 0], uv[..., 1], cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
-            out[pick] = np.stack([d[0], 0.5 * (d[1] - d[2]), 0.5 * (d[3] - d[4])], axis=1)
+            u = uv_px[pick, 0].astype(np.float32)[None] + _NEIGHBOURS_PX[:, 0:1]
+            v = uv_px[pick, 1].astype(np.float32)[None] + _NEIGHBOURS_PX[:, 1:2]
+            d = cv2.remap(self.maps[k], u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            out[pick, 0] = d[0]
+            out[pick, 1] = 0.5 * (d[1] - d[2])
+            out[pick, 2] = 0.5 * (d[3] - d[4])
         capped = ~inside | (out[:, 0] >= cap_px)
         out[capped] = (cap_px, 0.0, 0.0)
         return out
@@ -173,33 +175,50 @@ def _residual_jacobian(
     z = np.where(front, z, 1.0)
     xy = moved[:, :2] / z[:, None]
     # Points out of the lens model's reach are out of the picture (see _project).
-    seen = front & (np.hypot(xy[:, 0], xy[:, 1]) <= _radius_limit(camera, 1.0))
-    focal = np.array([camera.fx, camera.fy])
-    uv = camera.distort(xy) * focal + np.array([camera.cx, camera.cy])
-    uv[~seen] = -1e6
+    unseen = ~(front & (np.hypot(xy[:, 0], xy[:, 1]) <= _radius_limit(camera, 1.0)))
+    uv, lens = _distort_with_slopes(camera, xy)
+    uv[unseen] = -1e6
     sampled = dmap.sample(uv, along, cap_px)
     # Chain rule: map slope (px/px) . lens (px per normalised unit) . perspective division
     # (per m) gives the slope against the point; a rotation d moves a point p by
     # -[p]x J d, so its row is (p x g) J.
-    g = sampled[:, 1:] * focal
-    lens = camera._distort_jacobian(xy)
-    gx = g[:, 0] * lens[:, 0, 0] + g[:, 1] * lens[:, 1, 0]
-    gy = g[:, 0] * lens[:, 0, 1] + g[:, 1] * lens[:, 1, 1]
-    grad = np.stack([gx / z, gy / z, -(gx * xy[:, 0] + gy * xy[:, 1]) / z], axis=1)
-    grad[~seen] = 0.0
+    g0, g1 = sampled[:, 1] * camera.fx, sampled[:, 2] * camera.fy
+    gx = g0 * lens[0] + g1 * lens[1]
+    gy = g0 * lens[1] + g1 * lens[2]
     jac = np.empty((len(moved), 6))
-    p = turned
-    cross = np.stack(
-        [
-            p[:, 1] * grad[:, 2] - p[:, 2] * grad[:, 1],
-            p[:, 2] * grad[:, 0] - p[:, 0] * grad[:, 2],
-            p[:, 0] * grad[:, 1] - p[:, 1] * grad[:, 0],
-        ],
-        axis=1,
-    )
+    jac[:, 3] = gx / z
+    jac[:, 4] = gy / z
+    jac[:, 5] = -(gx * xy[:, 0] + gy * xy[:, 1]) / z
+    jac[unseen, 3:] = 0.0
+    p, grad = turned, jac[:, 3:]
+    cross = np.empty((len(moved), 3))
+    cross[:, 0] = p[:, 1] * grad[:, 2] - p[:, 2] * grad[:, 1]
+    cross[:, 1] = p[:, 2] * grad[:, 0] - p[:, 0] * grad[:, 2]
+    cross[:, 2] = p[:, 0] * grad[:, 1] - p[:, 1] * grad[:, 0]
     jac[:, :3] = cross @ _left_jacobian(x[:3])
-    jac[:, 3:] = grad
     return sampled[:, 0], jac
+
+
+def _distort_with_slopes(camera: Camera, xy: np.ndarray) -> tuple[np.ndarray, tuple]:
+    """Give the pixels (N, 2) of undistorted normalised points ``xy`` (N, 2) and the lens's
+    slopes there: d(distorted x)/dx, the cross term, d(distorted y)/dy, each (N,).
+
+    The same sums as Camera.distort and Camera._distort_jacobian, their shared terms
+    computed once: this runs a few hundred times per image on a few hundred points.
+    """
+    x, y = xy[:, 0], xy[:, 1]
+    k1, k2, k3, p1, p2 = camera.k1, camera.k2, camera.k3, camera.p1, camera.p2
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xy2 = 2.0 * x * y
+    uv = np.empty((len(x), 2))
+    uv[:, 0] = (x * radial + p1 * xy2 + p2 * (r2 + 2.0 * x * x)) * camera.fx + camera.cx
+    uv[:, 1] = (y * radial + p1 * (r2 + 2.0 * y * y) + p2 * xy2) * camera.fy + camera.cy
+    d_radial_d_r2 = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3)
+    dxx = radial + 2 * x * x * d_radial_d_r2 + 2 * p1 * y + 6 * p2 * x
+    dxy = 2 * x * y * d_radial_d_r2 + 2 * p1 * x + 2 * p2 * y
+    dyy = radial + 2 * y * y * d_radial_d_r2 + 6 * p1 * y + 2 * p2 * x
+    return uv, (dxx, dxy, dyy)
 
 
 def _levenberg_marquardt(
