@@ -144,8 +144,9 @@ def sample_linear(
 
 @dataclass(frozen=True)
 class _Step:
-    """A blurred unit step at the samples (M, W): its value, the normal density there, the
-    standardised distance ``u = (s - centre) / sigma`` and its Taylor series' terms."""
+    """A blurred unit step at the samples (M, W): its value and the normal density there
+    (both weighted), the standardised distance ``u = (s - centre) / sigma`` and its
+    Taylor series' terms."""
 
     phi: np.ndarray
     pdf: np.ndarray
@@ -153,14 +154,17 @@ class _Step:
     terms: tuple[np.ndarray, np.ndarray, np.ndarray]
 
     @classmethod
-    def at(cls, s: np.ndarray, centre: np.ndarray, sigma: np.ndarray) -> _Step:
-        """Give the step at ``centre`` (M, 1) of blur ``sigma`` (M, 1) at ``s`` (M, W)."""
+    def at(cls, s: np.ndarray, centre: np.ndarray, sigma: np.ndarray, w: np.ndarray) -> _Step:
+        """Give the step at ``centre`` (M, 1) of blur ``sigma`` (M, 1) at ``s`` (M, W),
+        times the samples' weights ``w`` (M, W, 0 or 1), its value and density both: the
+        moved steps of :meth:`shifted` are then weighted too."""
         off = s - centre
         u = off / sigma
         phi = 0.5 * (1.0 + erf(off / (np.sqrt(2.0) * sigma)))
         u2 = u * u
         terms = (0.5 * u, (u2 - 1.0) / 6.0, (u2 - 3.0) * u / 24.0)
-        return cls(phi, np.exp(-0.5 * u2) * (1.0 / np.sqrt(2.0 * np.pi)), u, terms)
+        pdf = np.exp(-0.5 * u2) * (1.0 / np.sqrt(2.0 * np.pi))
+        return cls(phi * w, pdf * w, u, terms)
 
     def shifted(self, a: np.ndarray) -> np.ndarray:
         """Give the step at ``u - a`` for small ``a`` ((M, 1) or (M, W), below 0.06).
@@ -211,30 +215,45 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", a, b)
 
 
-def _residual(
-    yw: np.ndarray, w: np.ndarray, phi1: np.ndarray, phi2: np.ndarray | None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Give the weighted residuals (M, W) of ``yw`` (M, W, the profiles times their
-    weights ``w``, 0 or 1) after the linear least-squares levels (M, P) on the model's
-    basis, and those levels.
+@dataclass(frozen=True)
+class _Profiles:
+    """The profiles as the fit sees them, (M, W): the weights (0 or 1: in the window and
+    sampled), the weighted intensities, and the sums over each row that do not change."""
 
-    The basis comes from the edges' steps ``phi1``, ``phi2`` (M, W): this facet and
-    beyond (1 - phi1, phi1; P = 2, a step), or this facet, the gap and the next facet
-    (1 - phi1, phi1 - phi2, phi2; P = 3). Its normal equations are summed from the
-    steps' own products (a weight of 0 or 1 is its own square): a third of the cost of
-    a batched matmul on the basis, the same to 1e-13.
+    w: np.ndarray
+    yw: np.ndarray
+    sum_w: np.ndarray
+    sum_yw: np.ndarray
+
+    @classmethod
+    def of(cls, y: np.ndarray, w: np.ndarray) -> _Profiles:
+        """Give the fit's view of intensities ``y`` (M, W, NaN where missing) and
+        weights ``w`` (M, W)."""
+        yw = np.nan_to_num(y) * w
+        return cls(w, yw, _dot(w, w), _dot(yw, w))
+
+
+def _residual(
+    data: _Profiles, p: np.ndarray, q: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Give the weighted residuals (M, W) of ``data`` after the linear least-squares
+    levels (M, P) on the model's basis, and those levels.
+
+    The basis comes from the edges' weighted steps ``p``, ``q`` (M, W): this facet and
+    beyond (1 - p, p; P = 2, a step), or this facet, the gap and the next facet
+    (1 - p, p - q, q; P = 3). Its normal equations are summed from the steps' own
+    products (a weight of 0 or 1 is its own square): a third of the cost of a batched
+    matmul on the basis, the same to 1e-13.
     """
-    p = phi1 * w
-    sw, sp, spp, spy = _dot(w, w), _dot(p, w), _dot(p, p), _dot(p, yw)
-    syw = _dot(yw, w)
-    if phi2 is None:
+    w, yw, sw, syw = data.w, data.yw, data.sum_w, data.sum_yw
+    sp, spp, spy = _dot(p, w), _dot(p, p), _dot(p, yw)
+    if q is None:
         normal = np.empty((len(p), 2, 2))
         normal[:, 0, 0] = sw - 2.0 * sp + spp + 1e-9
         normal[:, 0, 1] = normal[:, 1, 0] = sp - spp
         normal[:, 1, 1] = spp + 1e-9
         coef = _solve_spd(normal, np.stack([syw - spy, spy], axis=1))
         return coef[:, 0:1] * w + (coef[:, 1:2] - coef[:, 0:1]) * p - yw, coef
-    q = phi2 * w
     sq, sqq, spq, sqy = _dot(q, w), _dot(q, q), _dot(p, q), _dot(q, yw)
     normal = np.empty((len(p), 3, 3))
     normal[:, 0, 0] = sw - 2.0 * sp + spp + 1e-9
@@ -249,20 +268,20 @@ def _residual(
 
 
 def _residuals(
-    yw: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, two: bool, step: float
+    data: _Profiles, s: np.ndarray, theta: np.ndarray, two: bool, step: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Give the residuals (M, W) at ``theta`` (M, T) and their forward differences along
     each parameter, (M, T, W), for moves of ``step``.
 
-    theta holds (edge, log sigma) for a step, (edge, width, log sigma) for a gap; ``yw``
-    and ``w`` are :func:`_residual`'s, ``s`` (M, W) the samples' positions. The steps at
+    theta holds (edge, log sigma) for a step, (edge, width, log sigma) for a gap; ``s``
+    (M, W) holds the samples' positions. The steps at
     the moved parameters come from the Taylor series of the steps at ``theta``; the
     levels are solved again at each.
     """
     sigma = np.exp(theta[:, -1])[:, None]
-    near = _Step.at(s, theta[:, 0:1], sigma)
-    far = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma) if two else None
-    r0, _ = _residual(yw, w, near.phi, far.phi if two else None)
+    near = _Step.at(s, theta[:, 0:1], sigma, data.w)
+    far = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma, data.w) if two else None
+    r0, _ = _residual(data, near.phi, far.phi if two else None)
     # The edge moves both steps; the width moves the far one; the blur scales u.
     a_edge = step / sigma
     shrink = 1.0 - np.exp(-step)
@@ -273,7 +292,7 @@ def _residuals(
     moved.append((near.shifted(near.u * shrink), far.shifted(far.u * shrink) if two else None))
     jac = np.empty((r0.shape[0], theta.shape[1], r0.shape[1]))
     for k, (phi1, phi2) in enumerate(moved):
-        jac[:, k] = (_residual(yw, w, phi1, phi2)[0] - r0) / step
+        jac[:, k] = (_residual(data, phi1, phi2)[0] - r0) / step
     return r0, jac
 
 
@@ -365,7 +384,7 @@ def fit_window_profiles(
     s = s_px[window.index]
     y = profiles.astype(np.float64)
     w = (window.inside & np.isfinite(y)).astype(np.float64)
-    yw = np.nan_to_num(y) * w
+    data = _Profiles.of(y, w)
     width0 = far0_px - edge0_px if two else None
     cols = [edge0_px] + ([width0] if two else []) + [np.full(m, np.log(config.sigma0_px))]
     theta = np.stack(cols, axis=1).astype(np.float64)
@@ -376,7 +395,7 @@ def fit_window_profiles(
     n_used = np.maximum(w.sum(axis=1), 1.0)
     step = 1e-3
     for _ in range(config.iterations):
-        r0, jac = _residuals(yw, w, s, theta, two, step)
+        r0, jac = _residuals(data, s, theta, two, step)
         jtj = np.empty((m, theta.shape[1], theta.shape[1]))
         for i in range(theta.shape[1]):
             for j in range(i + 1):
@@ -402,9 +421,9 @@ def fit_window_profiles(
         if two:
             theta[:, 1] = np.maximum(theta[:, 1], 0.1)
     sigma = np.exp(theta[:, -1])[:, None]
-    phi1 = _Step.at(s, theta[:, 0:1], sigma).phi
-    phi2 = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma).phi if two else None
-    r, levels = _residual(yw, w, phi1, phi2)
+    phi1 = _Step.at(s, theta[:, 0:1], sigma, w).phi
+    phi2 = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma, w).phi if two else None
+    r, levels = _residual(data, phi1, phi2)
     n = np.maximum(w.sum(axis=1), 1.0)
     rms = np.sqrt((r**2).sum(axis=1) / n)
     sigma = np.exp(theta[:, -1])

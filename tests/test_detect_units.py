@@ -97,10 +97,10 @@ def test_moved_step_from_its_series_equals_erf():
     s = np.arange(-12.0, 16.0, 0.5)[None, :]
     for sigma, tol in ((0.05, 1e-11), (0.2, 1e-13), (1.0, 1e-13), (4.0, 1e-13)):
         centre, sig = np.array([[0.37]]), np.array([[sigma]])
-        step = _Step.at(s, centre, sig)
-        moved_edge = _Step.at(s, centre + 1e-3, sig).phi
+        step = _Step.at(s, centre, sig, np.ones_like(s))
+        moved_edge = _Step.at(s, centre + 1e-3, sig, np.ones_like(s)).phi
         assert np.abs(step.shifted(1e-3 / sig) - moved_edge).max() < tol
-        moved_blur = _Step.at(s, centre, sig * np.exp(1e-3)).phi
+        moved_blur = _Step.at(s, centre, sig * np.exp(1e-3), np.ones_like(s)).phi
         assert np.abs(step.shifted(step.u * (1.0 - np.exp(-1e-3))) - moved_blur).max() < tol
 
 
