@@ -108,13 +108,25 @@ def median_u8(values: np.ndarray) -> float:
     # calcHist counts in float32, exact below 2^24 values; np.bincount would first widen
     # every value to 64 bits.
     hist = cv2.calcHist([np.ascontiguousarray(values).reshape(-1, 1)], [0], None, [256], [0, 256])
-    counts = np.cumsum(hist.reshape(-1).astype(np.int64))
-    n = int(counts[-1])
+    return _median_of_counts(hist.reshape(-1).astype(np.int64))
+
+
+def _median_of_counts(counts: np.ndarray) -> float:
+    """Give the median of values 0, 1, 2, ... seen ``counts`` (K,) times each (np.median's:
+    the mean of the two middle values of an even count); NaN for none."""
+    cumulative = np.cumsum(counts)
+    n = int(cumulative[-1]) if len(cumulative) else 0
     if n == 0:
         return float("nan")
-    lower = int(np.searchsorted(counts, (n - 1) // 2, side="right"))
-    upper = int(np.searchsorted(counts, n // 2, side="right"))
+    lower = int(np.searchsorted(cumulative, (n - 1) // 2, side="right"))
+    upper = int(np.searchsorted(cumulative, n // 2, side="right"))
     return 0.5 * (lower + upper)
+
+
+def _median_int(values: np.ndarray) -> float:
+    """Give the median of non-negative whole numbers ``values`` (any shape, any dtype), as
+    np.median gives it, from their counts."""
+    return _median_of_counts(np.bincount(values.reshape(-1).astype(np.intp)))
 
 
 def edge_distance_map(
@@ -162,18 +174,20 @@ def edge_distance_map(
     level, _ = cv2.threshold(blackhat, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
     # On a noisy picture Otsu splits the noise itself (a fifth of the pixels became
     # "lines"): the level must also clear the response's own spread over plain areas.
-    sample = blackhat[::4, ::4].astype(np.float32)
-    med = float(np.median(sample))
-    spread = 1.4826 * float(np.median(np.abs(sample - med)))
+    # Medians of 8-bit values and of whole numbers from their counts (the same values as
+    # np.median, a few times quicker): the spread is the median of twice the distances.
+    sample = blackhat[::4, ::4]
+    med = median_u8(sample)
+    spread = 1.4826 * (_median_int(np.abs(2 * sample.astype(np.intp) - round(2 * med))) / 2)
     # 0 or 255, as Canny's: > the level (8-bit threshold compares with its floor, the same).
     _, lines = cv2.threshold(blackhat, max(level, 3.0, med + 6.0 * spread), 255, cv2.THRESH_BINARY)
-    median = float(np.median(blurred[::4, ::4]))
+    median = median_u8(blurred[::4, ::4])
     # Canny's thresholds clear the noise too: the median gradient (L1, as Canny's) is the
     # noise's over the plain areas that fill most of a picture.
     small = blurred[::2, ::2]
     gx = cv2.Sobel(small, cv2.CV_32F, 1, 0)
     gy = cv2.Sobel(small, cv2.CV_32F, 0, 1)
-    grad = float(np.median(np.abs(gx) + np.abs(gy)))
+    grad = _median_int(np.abs(gx) + np.abs(gy))  # Sobel of 8 bits: whole numbers
     low = max(5.0, 0.08 * median, 2.5 * grad)
     high = max(10.0, 0.2 * median, 5.0 * grad)
     features = cv2.bitwise_or(lines, cv2.Canny(blurred, low, high))
