@@ -274,9 +274,8 @@ def _residuals(
     each parameter, (M, T, W), for moves of ``step``.
 
     theta holds (edge, log sigma) for a step, (edge, width, log sigma) for a gap; ``s``
-    (M, W) holds the samples' positions. The steps at
-    the moved parameters come from the Taylor series of the steps at ``theta``; the
-    levels are solved again at each.
+    (M, W) holds the samples' positions. The steps at the moved parameters come from the
+    Taylor series of the steps at ``theta``; the levels are solved again at each.
     """
     sigma = np.exp(theta[:, -1])[:, None]
     near = _Step.at(s, theta[:, 0:1], sigma, data.w)
@@ -294,6 +293,18 @@ def _residuals(
     for k, (phi1, phi2) in enumerate(moved):
         jac[:, k] = (_residual(data, phi1, phi2)[0] - r0) / step
     return r0, jac
+
+
+def _normal_equations(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give Gauss-Newton's J^T J (M, T, T, damped by 1e-9) and J^T r (M, T) of the
+    Jacobians ``jac`` (M, T, W) and residuals ``r`` (M, W), from row-wise dot products."""
+    m, t = jac.shape[:2]
+    jtj = np.empty((m, t, t))
+    for i in range(t):
+        for j in range(i + 1):
+            jtj[:, i, j] = jtj[:, j, i] = _dot(jac[:, i], jac[:, j])
+    jtj += 1e-9 * np.eye(t)
+    return jtj, np.stack([_dot(jac[:, i], r) for i in range(t)], axis=1)
 
 
 @dataclass(frozen=True)
@@ -396,12 +407,7 @@ def fit_window_profiles(
     step = 1e-3
     for _ in range(config.iterations):
         r0, jac = _residuals(data, s, theta, two, step)
-        jtj = np.empty((m, theta.shape[1], theta.shape[1]))
-        for i in range(theta.shape[1]):
-            for j in range(i + 1):
-                jtj[:, i, j] = jtj[:, j, i] = _dot(jac[:, i], jac[:, j])
-        jtj += 1e-9 * np.eye(theta.shape[1])
-        jtr = np.stack([_dot(jac[:, i], r0) for i in range(theta.shape[1])], axis=1)
+        jtj, jtr = _normal_equations(jac, r0)
         if prior:
             # One more residual, (width - design) / sd in units of the data's RMS.
             rms = np.sqrt((r0**2).sum(axis=1) / np.maximum(n_used - 5.0, 1.0))
