@@ -44,6 +44,7 @@ from recon.camera import Camera
 from recon.clicks import CLICK_METHOD, pose_from_clicks
 from recon.coarse_pose import CoarseConfig, coarse_pose
 from recon.column_check import ColumnConfig, column_pitch_m, column_verdict, shifted
+from recon.cross_check import cross_check
 from recon.design import TroughDesign
 from recon.measure_pass import contour_pass, measure_pass, quick
 from recon.no_prior import NoPriorConfig, pose_without_prior
@@ -85,6 +86,11 @@ class DetectConfig:
     # on the orbit and lawnmower views, 20-40 px on et150-hard's, where it was worse
     # than the coarse pose it started from.
     contour_max_median_px: float = 8.0
+    # The study's two ways checked against each other: with a prior, the Hough lattice is
+    # searched too (2-6 s more per 20 MP image) and an image whose ids the two give
+    # differently is dropped (recon.cross_check).
+    cross_check: bool = False
+    cross_check_px: float = 5.0  # poses drawing the corners this near are one picture
 
     @classmethod
     def from_dict(cls, data: dict) -> DetectConfig:
@@ -351,6 +357,8 @@ def _detect(
     if not isinstance(fine, str):
         result = _finish(grey, camera, design, fine, noise, config, name, method)
         result = replace(result, note=note, ids_by_convention=by_convention)
+        if config.cross_check and method == "predicted" and result.cam_from_world is not None:
+            result = _checked(grey, camera, design, result, fine[1].points_world, config)
     else:
         result = ImageDetection(empty, None, fine)
     if clicked is None or not len(clicked):
@@ -360,6 +368,25 @@ def _detect(
         log.warning("%s: only the clicked corners: %s", name, result.skipped)
         result = replace(result, skipped="")
     return replace(result, observations=_with_clicks(result.observations, clicked))
+
+
+def _checked(
+    grey: GreyImage, camera: Camera, design: TroughDesign, result: ImageDetection,
+    points_world: np.ndarray, config: DetectConfig,
+) -> ImageDetection:  # fmt: skip
+    """Give ``result`` checked by the Hough lattice: dropped where the two ways give the
+    grid different ids, the lattice's word in its note otherwise."""
+    check = cross_check(
+        grey, camera, design, result.cam_from_world, points_world, config.no_prior,
+        config.cross_check_px,
+    )  # fmt: skip
+    if check.ids_differ:
+        return ImageDetection(
+            Observations.empty(result.observations.image_names), None, check.message,
+            result.pnp_rms_px,
+        )  # fmt: skip
+    note = "; ".join(n for n in (result.note, check.message) if n)
+    return replace(result, note=note)
 
 
 def _finish(

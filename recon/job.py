@@ -34,9 +34,9 @@ log = logging.getLogger(__name__)
 CACHE_VERSION = 1  # bump when the cache's format changes
 # The recon modules of the detector (besides detect/): their code is part of the cache key.
 _DETECTOR_MODULES = (
-    "camera", "chamfer_fit", "checks", "clicks", "coarse_pose", "column_check", "design",
-    "detect_image", "files", "lattice_fit", "lattice_labels", "measure_pass", "no_prior", "predict",
-    "robust_pnp", "transforms",
+    "camera", "chamfer_fit", "checks", "clicks", "coarse_pose", "column_check", "cross_check",
+    "design", "detect_image", "files", "lattice_fit", "lattice_labels", "measure_pass",
+    "no_prior", "predict", "robust_pnp", "transforms",
 )  # fmt: skip
 
 

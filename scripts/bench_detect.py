@@ -9,6 +9,10 @@ canting and offset, as the image shows it: truth less the final pose's reproject
 measured offset carries, the least-squares slope of measured on true offsets (1: none
 lost; below 1, the detector pulls corners towards the design and the survey
 underestimates canting).
+
+``detect_cross_check``: the Hough lattice's verdict on each view's measured pose
+(recon.cross_check: the same ids, the same grid by a convention it states, ids that
+differ, or no word) and its time per view over the decode's.
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from detect.preprocess import read_grey
+from recon.cross_check import cross_check
 from recon.detect_image import detect_image
 from scenes.config import load_scene, preset_names
 from scenes.scene import build_scene, corner_truth, render_image
@@ -50,6 +56,8 @@ def _bench_preset(name: str) -> dict:
     views = VIEWS.get(name, (0,))
     errs, found, visible, wrong, ratios, skipped = [], 0, 0, 0, [], []
     offsets_true, offsets_measured = [], []
+    verdicts: dict[str, int] = {}
+    check_ratios = []
     design_corners = scene.design.corners_m()
     for i in views:
         path = cached_view(scene, name, i)
@@ -63,6 +71,14 @@ def _bench_preset(name: str) -> dict:
         ratios.append((time.perf_counter() - t0) / t_read)
         if result.skipped:
             skipped.append(f"{path.name}: {result.skipped}")
+        else:
+            t0 = time.perf_counter()
+            check = cross_check(
+                read_grey(path), scene.camera, scene.design, result.cam_from_world,
+                design_corners.reshape(-1, 3),
+            )  # fmt: skip
+            check_ratios.append((time.perf_counter() - t0) / t_read)
+            verdicts[check.verdict] = verdicts.get(check.verdict, 0) + 1
         truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, i)}
         visible += sum(d["visible"] for d in truth.values())
         obs = result.observations
@@ -85,6 +101,9 @@ def _bench_preset(name: str) -> dict:
                 offsets_measured.append(obs.uv_px[j] - reproj)
     return {
         "gain": _gain(offsets_true, offsets_measured),
+        "cross_check": {**verdicts, "time_ratio": round(float(np.median(check_ratios)), 1)}
+        if check_ratios
+        else {},
         "median": float(np.median(errs)) if errs else None,
         "p95": float(np.percentile(errs, 95)) if errs else None,
         "recall": found / max(visible, 1),
@@ -108,7 +127,8 @@ def run() -> dict:
     cv2.setNumThreads(1)
     out: dict[str, dict] = {
         k: {} for k in ("detect_px_median", "detect_px_p95", "detect_recall", "detect_wrong_ids",
-                        "detect_time_ratio", "detect_skipped_images", "detect_offset_gain")
+                        "detect_time_ratio", "detect_skipped_images", "detect_offset_gain",
+                        "detect_cross_check")
     }  # fmt: skip
     for name in preset_names():
         r = _bench_preset(name)
@@ -119,6 +139,7 @@ def run() -> dict:
         out["detect_time_ratio"][name] = r["ratio"]
         out["detect_skipped_images"][name] = r["skipped"]
         out["detect_offset_gain"][name] = r["gain"]
+        out["detect_cross_check"][name] = r["cross_check"]
     return out
 
 
