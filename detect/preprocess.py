@@ -191,14 +191,8 @@ def edge_distance_map(
     low = max(5.0, 0.08 * median, 2.5 * grad)
     high = max(10.0, 0.2 * median, 5.0 * grad)
     features = cv2.bitwise_or(lines, cv2.Canny(blurred, low, high))
-    # The structure tensor gives a direction to the middle of a thin line as well, where
-    # the gradient itself vanishes; it is read at the feature pixels only.
-    gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0)
-    gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1)
     row, col = _nonzero(features)
-    jxx = cv2.GaussianBlur(gx * gx, (0, 0), 2.0)[row, col]
-    jyy = cv2.GaussianBlur(gy * gy, (0, 0), 2.0)[row, col]
-    jxy = cv2.GaussianBlur(gx * gy, (0, 0), 2.0)[row, col]
+    jxx, jyy, jxy = _structure_tensor_at(blurred, row, col)
     # Along the axis at a pixel is towards the vanishing point. Directions compare by
     # their double angles (a line's direction is defined up to its sign): the feature's
     # normal (jxx - jyy, 2 jxy) and the axis (du^2 - dv^2, 2 du dv). A feature runs along
@@ -211,11 +205,56 @@ def edge_distance_map(
     along = dot / norms < -np.cos(2.0 * np.radians(along_tol_deg))
     out = np.empty((2, *reduced.shape), np.float32)
     for k, mine in enumerate((along, ~along)):
-        # distanceTransform measures to the nearest zero pixel: the features of this kind.
-        free = np.ones(reduced.shape, np.uint8)
-        free[row[mine], col[mine]] = 0
-        np.minimum(cv2.distanceTransform(free, cv2.DIST_L2, 3), np.float32(cap_px), out=out[k])
+        out[k] = _capped_distance(reduced.shape, row[mine], col[mine], cap_px)
     return out
+
+
+def _box_about(
+    row: np.ndarray, col: np.ndarray, margin: int, shape: tuple[int, int]
+) -> tuple[slice, slice]:
+    """Give the rows and columns of the box about pixels ``row``, ``col`` (N,, N > 0)
+    grown by ``margin`` and cut to the picture ``shape``."""
+    return (
+        slice(max(int(row.min()) - margin, 0), min(int(row.max()) + margin + 1, shape[0])),
+        slice(max(int(col.min()) - margin, 0), min(int(col.max()) + margin + 1, shape[1])),
+    )
+
+
+def _structure_tensor_at(
+    blurred: np.ndarray, row: np.ndarray, col: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Give the structure tensor's jxx, jyy, jxy (N,) of ``blurred`` (h, w) at pixels
+    ``row``, ``col`` (N,): Sobel gradients' products under a Gaussian of 2 px.
+
+    The tensor gives a direction to the middle of a thin line as well, where the gradient
+    itself vanishes. It is computed on the box about the pixels only (often a third of
+    the picture), grown by the Gaussian's reach (8 px) and Sobel's (1 px): pixels that far
+    inside a crop filter as in the whole picture, and the crop meets the picture's own
+    border where the box does.
+    """
+    if not len(row):
+        return np.zeros(0, np.float32), np.zeros(0, np.float32), np.zeros(0, np.float32)
+    rows, cols = _box_about(row, col, 9, blurred.shape)
+    crop = blurred[rows, cols]
+    gx = cv2.Sobel(crop, cv2.CV_32F, 1, 0)
+    gy = cv2.Sobel(crop, cv2.CV_32F, 0, 1)
+    r, c = row - rows.start, col - cols.start
+    return tuple(cv2.GaussianBlur(prod, (0, 0), 2.0)[r, c] for prod in (gx * gx, gy * gy, gx * gy))
+
+
+def _capped_distance(
+    shape: tuple[int, int], row: np.ndarray, col: np.ndarray, cap_px: float
+) -> np.ndarray:
+    """Give the distance (px, float32, capped at ``cap_px``) from every pixel of a picture
+    of ``shape`` to the nearest of the pixels ``row``, ``col`` (N,).
+
+    On the whole picture: on a crop about the pixels, distanceTransform's sums round
+    differently in the last bit.
+    """
+    # distanceTransform measures to the nearest zero pixel.
+    free = np.ones(shape, np.uint8)
+    free[row, col] = 0
+    return np.minimum(cv2.distanceTransform(free, cv2.DIST_L2, 3), np.float32(cap_px))
 
 
 def _nonzero(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
