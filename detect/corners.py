@@ -187,6 +187,7 @@ def measure_edges(
             reach_out = np.where(
                 g > 0, np.clip(g - 2.5, 1.5, fit_config.window_px), fit_config.window_px
             )
+            reach_out = _clear_reach_px(prof, s, res.offset_px, reach_out)
             window = fit_window(sf, res.offset_px, None, reach_out, fit_config)
             lin = _strip_mean(
                 sample_linear, image, centres[step], normals[step], sf[window.index], lut
@@ -194,6 +195,41 @@ def measure_edges(
             fit = fit_window_profiles(lin, sf, window, res.offset_px, None, fit_config)
             offset[step] = np.where(fit.ok, fit.edge_px, res.offset_px)
     return EdgeOffsets(offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape))
+
+
+def _clear_reach_px(
+    profiles: np.ndarray, s_px: np.ndarray, edge_px: np.ndarray, reach_px: np.ndarray,
+    share: float = 0.8,
+) -> np.ndarray:  # fmt: skip
+    """Give how far (px) beyond each step edge its fit may reach, shape (M,): ``reach_px``,
+    or less where the profile turns back first.
+
+    Beyond a trough's outer edge the picture may show a thin band before the ground: the
+    sunlit frame under the rim, the receiver's reflection. A step model fitted across it
+    reads the band's far side as part of the edge (orbit's rim corners, 1 to 2 px off).
+    The fit stops a pixel short of the first gradient of the other sign at least ``share``
+    of the edge's own.
+
+    Parameters
+    ----------
+    profiles : (M, S) ndarray
+        Encoded intensities at ``s_px`` (S,), s positive out of the facet.
+    edge_px, reach_px : (M,) ndarray
+    """
+    step = float(s_px[1] - s_px[0])
+    grad = np.gradient(np.nan_to_num(profiles, nan=0.0), step, axis=1)
+    at = np.clip(np.searchsorted(s_px, edge_px), 0, len(s_px) - 1)
+    main = grad[np.arange(len(grad)), at]
+    rel = s_px[None, :] - edge_px[:, None]
+    back = (
+        (rel > 1.0)
+        & (rel <= reach_px[:, None])
+        & (grad * np.sign(main)[:, None] < 0)
+        & (np.abs(grad) >= share * np.abs(main)[:, None])
+    )
+    first = np.argmax(back, axis=1)
+    cut = np.where(back.any(axis=1), rel[np.arange(len(rel)), first] - 1.0, np.inf)
+    return np.maximum(np.minimum(reach_px, cut), 1.5)
 
 
 def strip_offsets_px(config: ProfileConfig) -> np.ndarray:

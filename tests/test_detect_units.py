@@ -9,7 +9,7 @@ import pytest
 from scipy.special import erf
 
 from detect.confidence import corner_confidence, facet_agreement_px
-from detect.corners import CornerMeasurements
+from detect.corners import CornerMeasurements, _clear_reach_px
 from detect.edge_fit import (
     EdgeFitConfig,
     _Step,
@@ -249,3 +249,32 @@ def test_facet_agreement_forgives_a_moved_facet_not_a_misread_corner():
     local = facet_agreement_px(ids, offset, usable)
     np.testing.assert_allclose(local[[4, 5, 7]], 0.0, atol=1e-12)
     assert abs(local[6] - np.hypot(1.95, 0.05)) < 1e-9
+
+
+def _banded_step(s_px: np.ndarray, edge_px: float, band_px: float) -> np.ndarray:
+    """Give a blurred facet edge at ``edge_px`` (facet 0.3 inside, linear light), a lit band
+    0.8 from there to ``edge_px + band_px``, and dark ground 0.05 beyond; shape (1, S)."""
+
+    def up(at: float) -> np.ndarray:
+        return 0.5 * (1.0 + erf((s_px - at) / (np.sqrt(2.0) * 0.8)))
+
+    return (0.3 + 0.5 * up(edge_px) - 0.75 * up(edge_px + band_px))[None, :]
+
+
+def test_a_lit_band_beyond_the_outer_edge_is_left_out_of_its_fit():
+    # The sunlit frame under a rim: facet, a 3 px bright band, then dark ground. The fit
+    # stops short of the band's far side and finds the facet's edge.
+    s = np.arange(-12.0, 12.0, 0.25)
+    edge = 0.4
+    lin = _banded_step(s, edge, 3.0)
+    encoded = 255.0 * lin ** (1.0 / 2.2)
+    reach = _clear_reach_px(encoded, s, np.array([0.0]), np.array([4.0]), share=0.8)
+    assert 1.5 <= reach[0] <= 3.0
+    sf = s[::2]
+    cleared = fit_edge_models(lin[:, ::2], sf, np.array([0.0]), None, reach)
+    assert cleared.ok[0] and abs(cleared.edge_px[0] - edge) < 0.05
+    across = fit_edge_models(lin[:, ::2], sf, np.array([0.0]), None, np.array([4.0]))
+    assert not across.ok[0] or abs(across.edge_px[0] - edge) > 0.1
+    # A clean step keeps its whole reach.
+    clean = 255.0 * _banded_step(s, edge, 40.0) ** (1.0 / 2.2)
+    assert _clear_reach_px(clean, s, np.array([0.0]), np.array([4.0]), share=0.8)[0] == 4.0
