@@ -15,6 +15,7 @@ class HoughGridConfig(FromTable):
     TABLE: ClassVar[str] = "hough grid config"
 
     blur_sigma_px: float = 1.0  # Gaussian blur before binarising (sensor noise)
+    canny_blur_sigma_px: float = 1.5  # ... before Canny (the fourth reading)
     blackhat_px: int = 7  # black-hat kernel: dark lines narrower than this are gaps
     min_blackhat: float = 1.0  # grey levels: weaker dark lines are not gaps
     min_piece_px: int = 15  # shorter pieces of dark line are specks, not gaps

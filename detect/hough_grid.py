@@ -12,9 +12,9 @@ the trough follow the parabola and are arcs in any picture; their Hough line is 
 so each line is followed along its pixels as a quadratic, and every crossing is measured
 again from the pixels about it (a short arc is straight to a fraction of a pixel).
 
-The picture is read three ways (mirrors brighter than the ground, darker, and the thin
-gaps alone); :func:`find_grids` gives the lattice of each, :func:`find_grid` the one
-whose lines cross most often.
+The picture is read four ways (mirrors brighter than the ground, darker, the thin gaps
+alone, and Canny's edges with the thin gaps); :func:`find_grids` gives the lattice of
+each, :func:`find_grid` the one whose lines cross most often.
 
 The stages live in their own modules: detect.hough_masks (undistorted, binarised and
 lines pictures), detect.hough_lines (Hough peaks, families, one curve per gap),
@@ -24,7 +24,7 @@ detect.hough_crossings (the crossings, measured again) and detect.hough_config.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -33,6 +33,7 @@ from detect.hough_config import HoughGridConfig
 from detect.hough_crossings import lattice_crossings
 from detect.hough_lines import family_lines, hough_lines, split_families
 from detect.hough_masks import (
+    canny_lines,
     centre_lines,
     distort_points,
     facet_masks,
@@ -45,6 +46,7 @@ __all__ = ["HoughGrid", "HoughGridConfig", "facet_masks", "find_grid", "find_gri
 log = logging.getLogger(__name__)
 
 _DEFAULTS = HoughGridConfig()
+READINGS = ("bright", "dark", "gaps", "canny")  # the readings of a picture, in order
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,10 @@ class HoughGrid:
     lines_px : (h, w) uint8 ndarray or None
         The picture of gap centre lines and outline (undistorted) the lattice was found
         in: 255 on lines.
+    reading : str
+        Which reading of the picture that is: "bright" or "dark" (the mirrors as Otsu's
+        brighter or darker class, outline and gaps), "gaps" (the thin gaps alone) or
+        "canny" (Canny's edges and the thin gaps).
     """
 
     lines: tuple[np.ndarray, np.ndarray]
@@ -81,6 +87,7 @@ class HoughGrid:
     message: str = ""
     bends: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 3)), np.zeros((0, 3)))
     lines_px: np.ndarray | None = field(default=None, repr=False)
+    reading: str = ""
 
     @property
     def found(self) -> bool:
@@ -155,21 +162,23 @@ def find_grids(
     masks = facet_masks(undistorted, config)
     if masks is None:
         return [_no_grid("no facet grid: no contrast between mirrors and ground")]
-    # Three readings: the mirrors brighter than the ground, darker, and the thin gaps
-    # alone (no outline: where shadows and the ground's edges clutter it, the gaps
-    # inside the collector are the grid).
+    # Readings: the mirrors brighter than the ground, darker, the thin gaps alone (no
+    # outline: where shadows and the ground's edges clutter it, the gaps inside the
+    # collector are the grid), and Canny's edges (below).
     readings = [centre_lines(mask, masks[2], valid, config) for mask in masks[:2]]
     readings.append(np.where(valid, cv2.ximgproc.thinning(masks[2]), 0).astype(np.uint8))
+    # And Canny's edges (the study's): the outline where mirrors and ground are one grey.
+    readings.append(canny_lines(undistorted, masks[2], valid, config))
     out = []
-    for lines_px in readings:
+    for name, lines_px in zip(READINGS, readings, strict=True):
         found = _grid_of(lines_px, valid, config)
         if isinstance(found, str):
-            out.append(_no_grid(f"no facet grid: {found}"))
+            out.append(replace(_no_grid(f"no facet grid: {found}"), reading=name))
             continue
         lines, bends, uv_und, ij = found
         log.debug("hough grid: %d x %d lines, %d crossings", *map(len, lines), len(ij))
         uv = distort_points(uv_und, camera_matrix, dist_coeffs)
-        out.append(HoughGrid(lines, uv, uv_und, ij, bends=bends, lines_px=lines_px))
+        out.append(HoughGrid(lines, uv, uv_und, ij, bends=bends, lines_px=lines_px, reading=name))
     return out
 
 

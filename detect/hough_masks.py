@@ -140,6 +140,36 @@ def centre_lines(
     return lines
 
 
+def canny_lines(
+    undistorted: np.ndarray, thin: np.ndarray, valid: np.ndarray, config: HoughGridConfig
+) -> np.ndarray:
+    """Give Canny's edges of the picture with the thin gaps' centre lines, one pixel wide.
+
+    The reference study's own edges. Where the mirrors' grey matches the ground's (a blue
+    sky reflected over tan sand is one grey), neither Otsu reading has the collector's
+    outline; its edges are still there. The thresholds clear the noise: the median
+    gradient (L1, as Canny's) is the noise's over the plain areas that fill most of a
+    picture. A gap gives two flanks: the line families merge them.
+
+    Returns
+    -------
+    (h, w) uint8 ndarray
+        255 on lines inside ``valid``.
+    """
+    blurred = cv2.GaussianBlur(undistorted, (0, 0), config.canny_blur_sigma_px)
+    small = blurred[::2, ::2]
+    gradient = np.abs(cv2.Sobel(small, cv2.CV_32F, 1, 0)) + np.abs(
+        cv2.Sobel(small, cv2.CV_32F, 0, 1)
+    )
+    noise = float(np.median(gradient))
+    level = float(np.median(small))
+    low = max(5.0, 0.08 * level, 2.5 * noise)
+    high = max(10.0, 0.2 * level, 5.0 * noise)
+    lines = cv2.bitwise_or(cv2.Canny(blurred, low, high), cv2.ximgproc.thinning(thin))
+    lines[~valid] = 0
+    return lines
+
+
 def orientation(lines: np.ndarray) -> np.ndarray:
     """Give each pixel's line normal angle (rad, (-pi/2, pi/2]) from the structure tensor.
 

@@ -40,8 +40,27 @@ class LatticeFit:
     design_ij: np.ndarray  # (N, 2) their design line indices
 
 
+def planar_poses(points_world: np.ndarray, xy_norm: np.ndarray) -> list[Rigid3]:
+    """Give both of IPPE's ``cam_from_world`` for points (N, 3) in one plane and their
+    normalised image points (N, 2).
+
+    Two lines along the trough and two across it cross in a rectangle. A plane seen
+    obliquely has two poses that fit four points about as well; both are kept (IPPE's
+    choice of the two lost right poses that SQPnP found). A quarter of SQPnP's cost, for
+    the many four-crossing labellings.
+    """
+    obj = np.ascontiguousarray(points_world, np.float64).reshape(-1, 1, 3)
+    img = np.ascontiguousarray(xy_norm, np.float64).reshape(-1, 1, 2)
+    count, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, np.eye(3), None,
+                                                 flags=cv2.SOLVEPNP_IPPE)  # fmt: skip
+    return [Rigid3(cv2.Rodrigues(r)[0], t.reshape(3)) for r, t in zip(rvecs, tvecs, strict=True)][
+        :count
+    ]
+
+
 def solve_pnp(points_world: np.ndarray, xy_norm: np.ndarray, start: Rigid3 | None) -> Rigid3 | None:
-    """Give ``cam_from_world`` of normalised image points (N, 2) of points (N, 3)."""
+    """Give ``cam_from_world`` of normalised image points (N, 2) of points (N, 3), from
+    ``start`` if given (iterative), else by SQPnP."""
     obj = np.ascontiguousarray(points_world, np.float64).reshape(-1, 1, 3)
     img = np.ascontiguousarray(xy_norm, np.float64).reshape(-1, 1, 2)
     eye = np.eye(3)
@@ -107,6 +126,25 @@ class LatticeScorer:
         missing = self._missing(uv, shows, des)
         score = len(obs) - cfg.missing_weight * missing
         return LatticeFit(score, rms, pose, obs, self.design_ij[des])
+
+    def consensus(self, poses: list[Rigid3], within_px: float) -> np.ndarray:
+        """Give, per pose (n,), how many image crossings lie within ``within_px`` of a
+        design crossing it shows (as :meth:`_project`, all poses at once)."""
+        rotation = np.stack([p.rotation for p in poses])
+        translation = np.stack([p.translation for p in poses])
+        cam = np.einsum("nij,mj->nmi", rotation, self.points_world) + translation[:, None]
+        z = cam[..., 2]
+        front = z > 1e-6
+        xy = cam[..., :2] / np.where(front, z, 1.0)[..., None]
+        c = self.camera_r
+        uv = xy * np.array([c.fx, c.fy]) + np.array([c.cx, c.cy])
+        centre = -np.einsum("nji,nj->ni", rotation, translation)
+        normal = self.design.surface_normal(self.points_world[:, 0])
+        facing = np.einsum("mi,nmi->nm", normal, centre[:, None] - self.points_world) > 0
+        shows = front & (np.linalg.norm(xy, axis=2) <= self.fov) & facing
+        dist = np.linalg.norm(self.obs_px[None, :, None] - uv[:, None], axis=3)
+        dist = np.where(shows[:, None], dist, np.inf)
+        return np.sum(dist.min(axis=2) <= within_px, axis=1)
 
     def explained(self, pose: Rigid3) -> tuple[np.ndarray, np.ndarray]:
         """Give the image crossings (N,) ``pose`` explains and their design line indices
@@ -243,23 +281,19 @@ def quad_starts(
     that explain the most crossings, at most ``quad_starts`` of them, refitted to those
     where the fit holds.
 
-    Each labelling's pose (SQPnP on its four crossings) reprojects every design crossing;
+    Each labelling's pose (IPPE on its four crossings) reprojects every design crossing;
     it is ranked by the image crossings within ``quad_match_px`` of one.
     """
     quads = quad_hypotheses(grid, lattice, config.quad_span)
     if not quads:
         return []
     xy = scorer.normalised(grid.uv_undistorted_px)
-    ranked = []
-    for obs, ij in quads:
-        pose = solve_pnp(lattice.points(ij[:, 0], ij[:, 1]), xy[obs], None)
-        if pose is None:
-            continue
-        uv, shows = scorer._project(pose)
-        if not shows.any():
-            continue
-        near = np.linalg.norm(scorer.obs_px[:, None] - uv[shows][None], axis=2).min(axis=1)
-        ranked.append((int(np.sum(near <= config.quad_match_px)), pose))
+    poses = [pose for obs, ij in quads
+             for pose in planar_poses(lattice.points(ij[:, 0], ij[:, 1]), xy[obs])]  # fmt: skip
+    counts = []
+    for chunk in range(0, len(poses), 512):  # (poses, crossings, design points) at a time
+        counts.append(scorer.consensus(poses[chunk : chunk + 512], config.quad_match_px))
+    ranked = list(zip(np.concatenate(counts).tolist() if counts else [], poses, strict=True))
     ranked.sort(key=lambda r: -r[0])
     out = []
     for count, pose in ranked[: config.quad_starts]:

@@ -42,6 +42,7 @@ import logging
 from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
+import cv2
 import numpy as np
 
 from detect.hough_grid import HoughGrid, HoughGridConfig, find_grids
@@ -81,13 +82,17 @@ class NoPriorConfig(FromTable):
     min_facing_share: float = 0.8  # of the crossings seen from the mirror side
     refits: int = 3  # reassociate-and-refit rounds per labelling
     max_dropped: int = 2  # image lines per family a labelling may leave out (beyond surplus)
-    refine_best: int = 60  # labellings, best fitting their own crossings, scored in full
-    max_labellings: int = 6000  # per reading, an even sample of them if more (orbit: 5350)
+    refine_best: int = 40  # labellings, best fitting their own crossings, scored in full
+    max_labellings: int = 2000  # per reading, an even sample of them if more (up to 59,000)
+    # The readings (detect.hough_grid.READINGS) whose ordered labellings are tried; Canny's
+    # edges give many clutter lines, and only its four-crossing labellings are (they found
+    # no pose the ordered ones did not, at a third of the cost).
+    ordered_readings: tuple[str, ...] = ("bright", "dark", "gaps")
     # Four-crossing labellings (lattice_fit.quad_starts): lines and design lines at most
     # this many apart, ...
     quad_span: int = 2
     quad_match_px: float = 6.0  # ... ranked by the crossings this near their reprojection,
-    quad_starts: int = 20  # ... this many best handed to the judge
+    quad_starts: int = 60  # ... this many best handed to the judge
     # The judge: the design's facet edges drawn from each pose against the picture's
     # edges (lattice_fit.EdgeEvidence), in reduced pixels.
     points_per_edge: int = 8  # model points per facet edge
@@ -112,6 +117,11 @@ class NoPriorConfig(FromTable):
     # explain 4 (small-fast, 12 crossings in all) to 16; a wrong one that put 66 % of its
     # edges on the picture's edges (small-fast view 2), 2.
     min_explained: int = 4
+    # The judged pose refitted to the crossings it explains is kept if it loses at most
+    # this share of its edge evidence: the chamfer fit leans the model onto the nearest
+    # edges a little beyond the truth (a small render: true pose 148, chamfer 160, refit
+    # 150 points on edges; corners within 1.0 px refitted, 1.9 px not).
+    refit_loss_share: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -190,7 +200,8 @@ def pose_without_prior(
     starts = []
     for g in found:
         scorer = LatticeScorer(g, camera_r, design, lattice, config)
-        starts += [f.pose for f in candidates(g, scorer, lattice, config)]
+        if g.reading in config.ordered_readings:
+            starts += [f.pose for f in candidates(g, scorer, lattice, config)]
         starts += quad_starts(g, scorer, lattice, config)
     grid = max(found, key=len)
     if not starts:
@@ -220,6 +231,13 @@ def pose_without_prior(
         )
     points = lattice.points(ij[:, 0], ij[:, 1])
     uv_full = (grid.uv_px[obs] + 0.5) / grey.factor - 0.5
+    if len(obs) >= config.min_points:
+        # The crossings, measured where the gaps' centre lines cross, pin the pose closer
+        # than the chamfer fit to the reduced picture's edges (whose gap edges blur into
+        # one line); kept unless the edges disagree.
+        refined = _refine_full(camera, points, uv_full, best)
+        if evidence.score(refined).value >= (1.0 - config.refit_loss_share) * score.value:
+            best = refined
     rms = _rms_full(camera, points, uv_full, best)
     low = lowest_column_in_view(best, design, camera_r)
     message = _message(len(obs), len(grid), score, shifted, half_turn, low)
@@ -242,7 +260,7 @@ def judge(
     better replaces it.
     """
     design, camera_r = evidence.design, evidence.camera_r
-    scored = sorted(((evidence.score(p), p) for p in starts), key=lambda r: -r[0].value)
+    scored = sorted(((evidence.score(p), p) for p in _distinct(starts)), key=lambda r: -r[0].value)
     seen: list[Rigid3] = []
     pictures: list[tuple[EdgeScore, Rigid3]] = []
     for score, pose in scored:
@@ -255,7 +273,9 @@ def judge(
         options = [pose] + [p for p, _, _ in relabellings(pose, design, camera_r)]
         start = max(options, key=lambda p: evidence.score(p).value)
         refined = evidence.refine(start)
-        pictures.append((evidence.score(refined), refined))
+        score = evidence.score(refined)
+        if np.isfinite(score.value):  # refined off the collector's face: dropped
+            pictures.append((score, refined))
     if not pictures:
         return "no labelling shows the collector's face"
     pictures.sort(key=lambda r: -r[0].value)
@@ -295,6 +315,24 @@ def judge(
     return chosen, evidence.score(chosen), shifted, half_turn
 
 
+def _distinct(poses: list[Rigid3], apart_m: float = 0.02, apart_rad: float = 0.002) -> list[Rigid3]:
+    """Give ``poses`` less those within ``apart_m`` and ``apart_rad`` of an earlier one
+    (labellings of one lattice that agree give the same pose, over and over)."""
+    out: list[Rigid3] = []
+    centres: list[np.ndarray] = []
+    for pose in poses:
+        centre = pose.centre()
+        if any(
+            np.linalg.norm(centre - c) < apart_m
+            and (pose * q.inverse()).rotvec() @ (pose * q.inverse()).rotvec() < apart_rad**2
+            for c, q in zip(centres, out, strict=True)
+        ):
+            continue
+        out.append(pose)
+        centres.append(centre)
+    return out
+
+
 def _tie(score: EdgeScore, config: NoPriorConfig) -> float:
     """Give how much less evidence than ``score`` still ties it."""
     return config.tie_share * max(score.value, 0.0)
@@ -304,6 +342,18 @@ def _convention(pose: Rigid3, design: TroughDesign, camera_r: Camera) -> tuple[b
     """Give the sort key of the conventional labelling: camera on the +x side, then the
     lowest columns in view."""
     return bool(pose.centre()[0] < 0), lowest_column_in_view(pose, design, camera_r)
+
+
+def _refine_full(
+    camera: Camera, points_world: np.ndarray, uv_px: np.ndarray, pose: Rigid3
+) -> Rigid3:
+    """Give the pose refitted to points (N, 3) at raw full-resolution pixels (N, 2), with
+    the lens (Levenberg-Marquardt from ``pose``)."""
+    obj = np.ascontiguousarray(points_world, np.float64).reshape(-1, 1, 3)
+    img = np.ascontiguousarray(uv_px, np.float64).reshape(-1, 1, 2)
+    rvec, tvec = pose.rotvec().reshape(3, 1), pose.translation.reshape(3, 1).copy()
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.matrix(), camera.dist_coeffs(), rvec, tvec)
+    return Rigid3.from_rotvec(rvec.reshape(3), tvec.reshape(3))
 
 
 def _rms_full(camera: Camera, points_world: np.ndarray, uv_px: np.ndarray, pose: Rigid3) -> float:

@@ -172,6 +172,24 @@ def test_pose_without_prior_half_turn_convention():
     assert result.pose.centre()[0] > 0
 
 
+@pytest.mark.parametrize("view", [0, 2])
+def test_pose_without_prior_noisy_two_sided(view):
+    # Sensor noise and blur: the edge evidence and the crossings still pin the pose, to
+    # about half a pixel (measured medians 0.42-0.58 px, maxima 0.57-0.95 px, 4 views).
+    scene = _scene(noise=0.04, shot_noise=0.03, blur_px=1.5)
+    grey = grey_from_bytes(render_image(scene, view), "v")
+    assert 3.0 < noise_sigma(grey.full) < 20.0  # the picture is noisy
+    result = pose_without_prior(grey, scene.camera, scene.design)
+    assert result.pose is not None, result.message
+    y_mid = 0.5 * (scene.design.y_edges_m[0, 0] + scene.design.y_edges_m[-1, 1])
+    half = Rigid3(np.diag([-1.0, -1.0, 1.0]), np.array([0.0, 2.0 * y_mid, 0.0]))
+    # The camera is on the +x side by convention: ids half turned where it is not.
+    turned = scene.cam_from_world[view].centre()[0] < 0
+    err = _corner_errors(scene, view, result.pose, half if turned else Rigid3.identity())
+    assert len(err) == 24 and 0.1 < np.median(err) < 1.0 and err.max() < 2.0
+    assert 0.7 <= result.edge_share <= 0.95  # measured 0.78-0.81
+
+
 LONG_DESIGN = """
 name = "long test trough: 7 columns, more than a view shows"
 focal_length = 0.6
