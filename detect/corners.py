@@ -187,42 +187,14 @@ def measure_edges(
             reach_out = np.where(
                 g > 0, np.clip(g - 2.5, 1.5, fit_config.window_px), fit_config.window_px
             )
-            # The trough's rim may show a dark line (the glass edge's shadow) between the
-            # facet and ground of about its brightness; the line's far side can be the
-            # stronger step, 2 px out (orbit's rim, 10 corners 1.8 to 2.4 px off). The
-            # facet's own edge is the innermost strong one.
-            inner = _innermost_step_px(prof, s, search_px)
-            outer = (g == 0) & np.isfinite(inner) & (inner < res.offset_px - 1.0)
-            start = np.where(outer, inner, res.offset_px)
-            reach_out = _clear_reach_px(prof, s, start, reach_out)
-            window = fit_window(sf, start, None, reach_out, fit_config)
+            reach_out = _clear_reach_px(prof, s, res.offset_px, reach_out)
+            window = fit_window(sf, res.offset_px, None, reach_out, fit_config)
             lin = _strip_mean(
                 sample_linear, image, centres[step], normals[step], sf[window.index], lut
             )
-            fit = fit_window_profiles(lin, sf, window, start, None, fit_config)
+            fit = fit_window_profiles(lin, sf, window, res.offset_px, None, fit_config)
             offset[step] = np.where(fit.ok, fit.edge_px, res.offset_px)
     return EdgeOffsets(offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape))
-
-
-def _innermost_step_px(
-    profiles: np.ndarray, s_px: np.ndarray, search_px: float, share: float = 0.5
-) -> np.ndarray:
-    """Give each profile's innermost strong step (px, s coordinates), shape (M,): the
-    gradient peak of least s within ``search_px`` of the prediction at least ``share`` of
-    the strongest there; NaN for a flat profile.
-
-    Parameters
-    ----------
-    profiles : (M, S) ndarray
-        Encoded intensities at ``s_px`` (S,), s positive out of the facet.
-    """
-    step = float(s_px[1] - s_px[0])
-    grad = np.abs(np.gradient(np.nan_to_num(profiles, nan=0.0), step, axis=1))
-    grad = np.where(np.abs(s_px)[None, :] <= search_px, grad, 0.0)
-    peak = np.zeros(grad.shape, bool)
-    peak[:, 1:-1] = (grad[:, 1:-1] >= grad[:, :-2]) & (grad[:, 1:-1] > grad[:, 2:])
-    strong = peak & (grad >= share * grad.max(axis=1, keepdims=True)) & (grad > 0)
-    return np.where(strong.any(axis=1), s_px[np.argmax(strong, axis=1)], np.nan)
 
 
 def _clear_reach_px(

@@ -9,7 +9,7 @@ import pytest
 from scipy.special import erf
 
 from detect.confidence import corner_confidence, facet_agreement_px
-from detect.corners import CornerMeasurements, _clear_reach_px, _innermost_step_px
+from detect.corners import CornerMeasurements, _clear_reach_px
 from detect.edge_fit import (
     EdgeFitConfig,
     _Step,
@@ -278,21 +278,3 @@ def test_a_lit_band_beyond_the_outer_edge_is_left_out_of_its_fit():
     # A clean step keeps its whole reach.
     clean = 255.0 * _banded_step(s, edge, 40.0) ** (1.0 / 2.2)
     assert _clear_reach_px(clean, s, np.array([0.0]), np.array([4.0]), share=0.8)[0] == 4.0
-
-
-def test_the_rim_edge_is_the_inner_side_of_a_dark_line():
-    # Facet, a 2 px dark line (the glass edge's shadow), then ground a little brighter
-    # than the facet: the line's far side is the stronger step, the facet's edge the inner.
-    s = np.arange(-9.0, 9.0, 0.25)
-
-    def up(at: float) -> np.ndarray:
-        return 0.5 * (1.0 + erf((s - at) / (np.sqrt(2.0) * 0.7)))
-
-    edge = -0.6
-    encoded = 120.0 - 40.0 * up(edge) + 60.0 * up(edge + 2.0)
-    inner = _innermost_step_px(encoded[None], s, 2.5)
-    assert abs(inner[0] - edge) <= 0.25  # a sample of the profile, 0.25 px apart
-    strongest = s[np.argmax(np.abs(np.gradient(encoded)) * (np.abs(s) <= 2.5))]
-    assert abs(strongest - (edge + 2.0)) <= 0.25  # what the strongest step would give
-    # A profile with no step has none.
-    assert np.isnan(_innermost_step_px(np.full((1, len(s)), 100.0), s, 2.5)[0])
