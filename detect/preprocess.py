@@ -209,17 +209,6 @@ def edge_distance_map(
     return out
 
 
-def _box_about(
-    row: np.ndarray, col: np.ndarray, margin: int, shape: tuple[int, int]
-) -> tuple[slice, slice]:
-    """Give the rows and columns of the box about pixels ``row``, ``col`` (N,, N > 0)
-    grown by ``margin`` and cut to the picture ``shape``."""
-    return (
-        slice(max(int(row.min()) - margin, 0), min(int(row.max()) + margin + 1, shape[0])),
-        slice(max(int(col.min()) - margin, 0), min(int(col.max()) + margin + 1, shape[1])),
-    )
-
-
 def _structure_tensor_at(
     blurred: np.ndarray, row: np.ndarray, col: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -227,19 +216,22 @@ def _structure_tensor_at(
     ``row``, ``col`` (N,): Sobel gradients' products under a Gaussian of 2 px.
 
     The tensor gives a direction to the middle of a thin line as well, where the gradient
-    itself vanishes. It is computed on the box about the pixels only (often a third of
-    the picture), grown by the Gaussian's reach (8 px) and Sobel's (1 px): pixels that far
-    inside a crop filter as in the whole picture, and the crop meets the picture's own
-    border where the box does.
+    itself vanishes. It is computed on the rows about the pixels only, grown by the
+    Gaussian's reach (8 px) and Sobel's (1 px): rows that far inside a band of whole rows
+    filter as in the whole picture, and the band meets the picture's own border where
+    the pixels come that near it. (A crop in columns as well rounds differently in the
+    last bit now and then: OpenCV's row filter takes another path on a narrow picture.)
     """
     if not len(row):
         return np.zeros(0, np.float32), np.zeros(0, np.float32), np.zeros(0, np.float32)
-    rows, cols = _box_about(row, col, 9, blurred.shape)
-    crop = blurred[rows, cols]
-    gx = cv2.Sobel(crop, cv2.CV_32F, 1, 0)
-    gy = cv2.Sobel(crop, cv2.CV_32F, 0, 1)
-    r, c = row - rows.start, col - cols.start
-    return tuple(cv2.GaussianBlur(prod, (0, 0), 2.0)[r, c] for prod in (gx * gx, gy * gy, gx * gy))
+    top = max(int(row.min()) - 9, 0)
+    band = blurred[top : min(int(row.max()) + 10, blurred.shape[0])]
+    gx = cv2.Sobel(band, cv2.CV_32F, 1, 0)
+    gy = cv2.Sobel(band, cv2.CV_32F, 0, 1)
+    r = row - top
+    return tuple(
+        cv2.GaussianBlur(prod, (0, 0), 2.0)[r, col] for prod in (gx * gx, gy * gy, gx * gy)
+    )
 
 
 def _capped_distance(

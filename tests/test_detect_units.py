@@ -1,7 +1,10 @@
 """Pieces of detection on synthetic data with exact answers: edge models, robust PnP,
-confidence, the coarse search's box count."""
+confidence, the coarse search's box count, and the quicker forms of medians, sampling and
+the structure tensor against the computations they replace."""
 
 from __future__ import annotations
+
+import warnings
 
 import cv2
 import numpy as np
@@ -9,7 +12,7 @@ import pytest
 from scipy.special import erf
 
 from detect.confidence import corner_confidence, facet_agreement_px
-from detect.corners import CornerMeasurements, _clear_reach_px
+from detect.corners import CornerMeasurements, _clear_reach_px, _nanmedian_rows
 from detect.edge_fit import (
     EdgeFitConfig,
     _Step,
@@ -19,7 +22,9 @@ from detect.edge_fit import (
     linear_lut,
     sample_linear,
 )
+from detect.preprocess import _structure_tensor_at, median_u8
 from detect.quadrants import contour_corners
+from detect.subpixel import row_median, sample_profiles
 from recon.camera import Camera
 from recon.coarse_pose import _box_count
 from recon.detect_image import _put
@@ -121,6 +126,67 @@ def test_fit_from_window_samples_equals_fit_from_whole_profiles():
     b = fit_window_profiles(own, s, window, start, start + 2.0)
     assert np.array_equal(a.edge_px, b.edge_px, equal_nan=True)
     assert np.array_equal(a.ok, b.ok)
+
+
+def test_row_medians_equal_numpys():
+    # The sorts that replace np.median and np.nanmedian must give their values exactly:
+    # odd and even rows, ties, NaN, float32 and float64.
+    rng = np.random.default_rng(4)
+    for trial in range(60):
+        m, n = rng.integers(1, 30), rng.integers(1, 20)
+        values = np.round(rng.normal(size=(m, n)) * (3 if trial % 2 else 1000)) / 3
+        values = values.astype(np.float32 if trial % 3 else np.float64)
+        values[rng.random((m, n)) < 0.15 * (trial % 4)] = np.nan
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # rows of NaN alone
+            expected = np.nanmedian(values.astype(np.float64), axis=1)
+        assert np.array_equal(row_median(values), np.median(values, axis=1), equal_nan=True)
+        assert np.array_equal(_nanmedian_rows(values.astype(np.float64)), expected, equal_nan=True)
+    for n in (1, 2, 5, 1000, 1001):
+        codes = rng.integers(0, 256, n).astype(np.uint8)
+        assert median_u8(codes) == np.median(codes)
+
+
+def test_profiles_outside_the_image_are_missing_sample_by_sample():
+    # Only profiles with an end outside the image are checked sample by sample: the
+    # others lie between their ends. Every sample outside must still be NaN, and every
+    # one inside the bilinear value.
+    rng = np.random.default_rng(5)
+    image = rng.integers(0, 256, (40, 50)).astype(np.uint8)
+    centres = np.vstack([rng.uniform(-5, 55, (200, 2)), [[0.0, 0.0], [49.0, 39.0]]])
+    angle = rng.uniform(0, 2 * np.pi, len(centres))
+    normals = np.column_stack([np.cos(angle), np.sin(angle)])
+    s = np.arange(-6.0, 6.01, 0.5)
+    x = centres[:, 0:1] + s * normals[:, 0:1]
+    y = centres[:, 1:2] + s * normals[:, 1:2]
+    outside = (x < 0) | (y < 0) | (x > 49) | (y > 39)
+    lut = linear_lut(2.2)
+    for values in (
+        sample_profiles(image, centres, normals, s),
+        sample_linear(image, centres, normals, s, lut),
+    ):
+        assert np.array_equal(np.isnan(values), outside)
+    x0 = np.clip(np.floor(x), 0, 48).astype(int)
+    y0 = np.clip(np.floor(y), 0, 38).astype(int)
+    fx, fy = x - x0, y - y0
+    v = lut[image]
+    direct = (v[y0, x0] * (1 - fx) + v[y0, x0 + 1] * fx) * (1 - fy)
+    direct += (v[y0 + 1, x0] * (1 - fx) + v[y0 + 1, x0 + 1] * fx) * fy
+    linear = sample_linear(image, centres, normals, s, lut)
+    assert np.array_equal(linear[~outside], direct[~outside])
+
+
+def test_structure_tensor_on_a_band_of_rows_equals_the_whole_pictures():
+    rng = np.random.default_rng(6)
+    blurred = cv2.GaussianBlur(rng.integers(0, 256, (120, 160)).astype(np.uint8), (0, 0), 1.0)
+    gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0)
+    gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1)
+    whole = [cv2.GaussianBlur(p, (0, 0), 2.0) for p in (gx * gx, gy * gy, gx * gy)]
+    for rows, cols in (((30, 70), (40, 90)), ((0, 5), (0, 160)), ((100, 120), (150, 160))):
+        row = rng.integers(*rows, 50)
+        col = rng.integers(*cols, 50)
+        for got, want in zip(_structure_tensor_at(blurred, row, col), whole, strict=True):
+            assert np.array_equal(got, want[row, col])
 
 
 def test_robust_pnp_ignores_outliers():
