@@ -100,17 +100,26 @@ class NoPriorConfig(FromTable):
     on_edge_px: float = 1.5  # a model point this near an edge of its direction is on it
     off_edge_px: float = 4.0  # ... this far, drawn where the picture has none
     off_edge_weight: float = 0.5  # evidence lost per point off the edges
-    axis_bin_deg: float = 10.0  # poses whose axes turn less share the edge maps
-    refine_pictures: int = 6  # distinct pictures (best first) refined by the chamfer fit
+    axis_bin_deg: float = 20.0  # poses whose axes turn less share the edge maps
+    # Distinct pictures (best first, unrefined) refined by the chamfer fit: a right start
+    # can rank low before it (small-fast view 1: 12th; refined, first by far).
+    refine_pictures: int = 12
     same_picture_px: float = 3.0  # poses whose corners lie this near draw one picture
-    # A rival within this share of the best evidence explains the picture as well: a
-    # relabelling of the best (whole columns, the half turn) is a convention, any other
-    # pose makes the view ambiguous. On the bench the right pose leads a column shift by
-    # 8-20 % where the collector's end is in view, and ties it within 1 % where not.
+    # A pose that is no relabelling of the best, within this share of its evidence,
+    # explains the picture as well: the view is ambiguous and refused.
     tie_share: float = 0.04
+    # A relabelling of the best (whole columns, the half turn) within this share of its
+    # evidence is a convention of the image. Generous, as a convention stated where the
+    # picture did fix the ids costs only the image's place in a flight, and a column
+    # called fixed that is not gives wrong ids. True poses on the bench against their
+    # own shifts by a column: whole modules in view (orbit, small-fast) lead by 12-40 %;
+    # partial views tie within 2 % away from a module gap or end, and lead by 5-46 %
+    # near one.
+    relabel_tie_share: float = 0.10
     # Of the model points the best pose shows, on edges: true poses on the bench 0.57 to
-    # 0.93 (et150-hard's motion blur the lowest, the rest 0.70 or more), wrong ones up to
-    # 0.55.
+    # 0.93 (et150-hard's motion blur the lowest, the rest 0.70 or more); wrong ones seen
+    # at 0.49-0.55, and 0.72 when the judge had only wrong starts (orbit view 7 from two
+    # readings of four): the lead over rivals, not this floor, is the main guard.
     min_on_edge_share: float = 0.62
     # Image crossings the judged pose explains (within match_px): the lattice's word on
     # it, and the four-crossing labellings' least consensus. Right poses on the bench
@@ -255,9 +264,10 @@ def judge(
     The starts are scored; the best of each distinct picture (at most
     ``refine_pictures``), at its best relabelling, is refined by the chamfer fit and
     scored again. A rival picture within ``tie_share`` of the best that is no relabelling
-    of it makes the view ambiguous; a relabelling of the best that ties is a convention
-    (the camera on the +x side, then the lowest columns, win), and one that scores
-    better replaces it.
+    of it makes the view ambiguous; a relabelling of the best within
+    ``relabel_tie_share`` makes its ids a convention (among those within ``tie_share``,
+    the camera on the +x side, then the lowest columns, win), and one that scores better
+    by ``tie_share`` replaces it.
     """
     design, camera_r = evidence.design, evidence.camera_r
     scored = sorted(((evidence.score(p), p) for p in _distinct(starts)), key=lambda r: -r[0].value)
@@ -308,29 +318,36 @@ def judge(
             f"the best labelling puts only {score.share:.0%} of its facet edges on the "
             f"picture's edges (a right pose puts {config.min_on_edge_share:.0%} or more)"
         )
-    ties = [(p, t) for s, p, t, _ in labelled if s.value >= score.value - _tie(score, config)]
-    chosen = min([(best, False), *ties], key=lambda o: _convention(o[0], design, camera_r))[0]
-    shifted = any(not t for _, t in ties)
-    half_turn = any(t for _, t in ties)
+    # The conventional labelling is chosen among those that draw the picture as well as
+    # the best (within tie_share): its pose is the one measured from. Whether the ids are
+    # a convention is said of the wider set.
+    relabel_tie = config.relabel_tie_share * max(score.value, 0.0)
+    ties = [(s, p, t) for s, p, t, _ in labelled if s.value >= score.value - relabel_tie]
+    close = [(p, t) for s, p, t in ties if s.value >= score.value - _tie(score, config)]
+    chosen = min([(best, False), *close], key=lambda o: _convention(o[0], design, camera_r))[0]
+    shifted = any(not t for _, _, t in ties)
+    half_turn = any(t for _, _, t in ties)
     return chosen, evidence.score(chosen), shifted, half_turn
 
 
 def _distinct(poses: list[Rigid3], apart_m: float = 0.02, apart_rad: float = 0.002) -> list[Rigid3]:
     """Give ``poses`` less those within ``apart_m`` and ``apart_rad`` of an earlier one
     (labellings of one lattice that agree give the same pose, over and over)."""
-    out: list[Rigid3] = []
-    centres: list[np.ndarray] = []
-    for pose in poses:
-        centre = pose.centre()
-        if any(
-            np.linalg.norm(centre - c) < apart_m
-            and (pose * q.inverse()).rotvec() @ (pose * q.inverse()).rotvec() < apart_rad**2
-            for c, q in zip(centres, out, strict=True)
-        ):
-            continue
-        out.append(pose)
-        centres.append(centre)
-    return out
+    if not poses:
+        return []
+    centres = np.stack([p.centre() for p in poses])
+    axes = np.stack([p.rotation for p in poses])
+    keep: list[int] = []
+    for i in range(len(poses)):
+        if keep:
+            near = np.linalg.norm(centres[keep] - centres[i], axis=1) < apart_m
+            # The angle between two rotations from the trace of their quotient.
+            trace = np.einsum("kij,ij->k", axes[keep], axes[i])
+            turned = np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)) < apart_rad
+            if np.any(near & turned):
+                continue
+        keep.append(i)
+    return [poses[i] for i in keep]
 
 
 def _tie(score: EdgeScore, config: NoPriorConfig) -> float:
