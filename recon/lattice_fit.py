@@ -141,10 +141,12 @@ class LatticeScorer:
         centre = -np.einsum("nji,nj->ni", rotation, translation)
         normal = self.design.surface_normal(self.points_world[:, 0])
         facing = np.einsum("mi,nmi->nm", normal, centre[:, None] - self.points_world) > 0
-        shows = front & (np.linalg.norm(xy, axis=2) <= self.fov) & facing
-        dist = np.linalg.norm(self.obs_px[None, :, None] - uv[:, None], axis=3)
-        dist = np.where(shows[:, None], dist, np.inf)
-        return np.sum(dist.min(axis=2) <= within_px, axis=1)
+        shows = front & (np.einsum("nmi,nmi->nm", xy, xy) <= self.fov**2) & facing
+        # Squared distances in float32: this runs on 10^4 poses at a time.
+        off = self.obs_px[None, :, None].astype(np.float32) - uv[:, None].astype(np.float32)
+        dist2 = np.einsum("nkmi,nkmi->nkm", off, off)
+        dist2[~np.broadcast_to(shows[:, None], dist2.shape)] = np.inf
+        return np.sum(dist2.min(axis=2) <= within_px**2, axis=1)
 
     def explained(self, pose: Rigid3) -> tuple[np.ndarray, np.ndarray]:
         """Give the image crossings (N,) ``pose`` explains and their design line indices
