@@ -1,8 +1,8 @@
 """Facet corners to sub-pixel: fit both facet edges near a predicted corner, intersect them.
 
-Every corner is measured from its own facet's two edges, sampled from a little beyond the
-crossing gap (where the perpendicular gap and the corner's rounding blur the picture) to a
-fraction of the edge. The predicted edge curves carry lens distortion and the parabola's
+Every corner is measured from its own facet's two edges, sampled from a few pixels from
+the corner (clear of the blur of the gap crossing there, which lies beyond the corner) to
+a fraction of the edge. The predicted edge curves carry lens distortion and the parabola's
 bend, so only a shift and a slope correction are fitted to each: the corner is where the
 two corrected edges meet. cornerSubPix is not used: on blurred thin gaps its gradient
 model has no single corner to converge on.
@@ -199,7 +199,7 @@ def measure_edges(
 
 def _clear_reach_px(
     profiles: np.ndarray, s_px: np.ndarray, edge_px: np.ndarray, reach_px: np.ndarray,
-    share: float = 0.8,
+    share: float = 0.5, noise_z: float = 3.0,
 ) -> np.ndarray:  # fmt: skip
     """Give how far (px) beyond each step edge its fit may reach, shape (M,): ``reach_px``,
     or less where the profile turns back first.
@@ -207,8 +207,10 @@ def _clear_reach_px(
     Beyond a trough's outer edge the picture may show a thin band before the ground: the
     sunlit frame under the rim, the receiver's reflection. A step model fitted across it
     reads the band's far side as part of the edge (orbit's rim corners, 1 to 2 px off).
-    The fit stops a pixel short of the first gradient of the other sign at least ``share``
-    of the edge's own.
+    The fit stops a pixel short of the first gradient of the other sign that is at least
+    ``share`` of the edge's own (the strongest within a pixel of it) and ``noise_z`` times
+    the profile's gradient noise (its median absolute deviation), so that noise does not
+    cut a faint clean edge. Samples outside the image (NaN) cut nothing.
 
     Parameters
     ----------
@@ -217,16 +219,20 @@ def _clear_reach_px(
     edge_px, reach_px : (M,) ndarray
     """
     step = float(s_px[1] - s_px[0])
-    grad = np.gradient(np.nan_to_num(profiles, nan=0.0), step, axis=1)
-    at = np.clip(np.searchsorted(s_px, edge_px), 0, len(s_px) - 1)
-    main = grad[np.arange(len(grad)), at]
+    grad = np.gradient(np.asarray(profiles, float), step, axis=1)
     rel = s_px[None, :] - edge_px[:, None]
-    back = (
-        (rel > 1.0)
-        & (rel <= reach_px[:, None])
-        & (grad * np.sign(main)[:, None] < 0)
-        & (np.abs(grad) >= share * np.abs(main)[:, None])
-    )
+    near = np.where(np.abs(rel) <= 1.0, np.nan_to_num(grad), 0.0)
+    main = near[np.arange(len(near)), np.argmax(np.abs(near), axis=1)]
+    with np.errstate(invalid="ignore"):
+        centre = np.nanmedian(grad, axis=1, keepdims=True)
+        noise = 1.4826 * np.nanmedian(np.abs(grad - centre), axis=1)
+        floor = np.maximum(share * np.abs(main), noise_z * np.nan_to_num(noise))
+        back = (
+            (rel > 1.0)
+            & (rel <= reach_px[:, None])
+            & (grad * np.sign(main)[:, None] < 0)
+            & (np.abs(grad) >= floor[:, None])
+        )
     first = np.argmax(back, axis=1)
     cut = np.where(back.any(axis=1), rel[np.arange(len(rel)), first] - 1.0, np.inf)
     return np.maximum(np.minimum(reach_px, cut), 1.5)

@@ -46,8 +46,31 @@ def settings_from_dict(cls: type[T], data: dict, where: str) -> T:
             raise ValueError(f"{where}: {key} is a setting, not a table")
         elif isinstance(default, tuple) and isinstance(value, list):
             value = tuple(value)
+        else:
+            value = _checked(default, value, f"{where}: {key}")
         values[key] = value
     return cls(**values)
+
+
+def _checked(default: Any, value: Any, where: str) -> Any:
+    """Give ``value``, refused if of another kind than the default's: a switch given as
+    the string "false" would be true, a number given as a string would fail far from the
+    file. A whole float where a count belongs becomes an int."""
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, int | float):
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+    elif isinstance(default, str):
+        ok = isinstance(value, str)
+    else:
+        return value
+    if not ok:
+        raise ValueError(f"{where} must be a {type(default).__name__}, got {value!r}")
+    if isinstance(default, int) and not isinstance(default, bool) and isinstance(value, float):
+        if not value.is_integer():
+            raise ValueError(f"{where} must be a whole number, got {value!r}")
+        return int(value)
+    return value
 
 
 class FromTable:

@@ -6,16 +6,20 @@ prior (recon.no_prior), is independent of the prior and of the column test. Run 
 same image, the lattice's pose is compared with the measured one through every
 relabelling the picture cannot tell apart (whole columns, the half turn):
 
-- the same labelling, or one the lattice itself calls a convention of the image: the two
-  ways agree, and the ids stand;
-- a relabelling the lattice says the picture fixes (it saw the collector's end, say): the
-  two ways give the same grid different ids, and one of them is wrong. A wrong id being
-  the worst outcome, the image is dropped with both readings named;
+- the same labelling: the two ways agree;
+- a relabelling of a kind (whole columns, the half turn) the lattice says its picture
+  does not settle: no word on the ids, which stand as the prediction's column test gave
+  them. (The lattice says that some relabelling of the kind tied, not which; one off by
+  one column where only whole modules tied is not caught here);
+- a relabelling of a kind the lattice says the picture fixes (it saw the collector's end,
+  say): the two ways give the same grid different ids, and one of them is wrong. A wrong
+  id being the worst outcome, the image is dropped with both readings named;
 - no relabelling near: the lattice found some other pose (receiver edges, a partial
   grid), or none at all; that says nothing of the ids, and the result stands as measured.
 
-The lattice search costs 2 to 6 s per 20 MP image (scripts/bench_hough.py), about ten
-times the measured detection, so the check is asked for (``[detection] cross_check``).
+The lattice search costs 1 to 5 s per 20 MP image (scripts/bench_detect.py's
+detect_cross_check), several times the measured detection, so the check is asked for
+(``[detection] cross_check``).
 """
 
 from __future__ import annotations
@@ -39,7 +43,9 @@ class CrossCheck:
     Attributes
     ----------
     verdict : str
-        ``"agree"``, ``"agree by convention"``, ``"ids differ"`` or ``"no check"``.
+        ``"agree"`` (the same ids), ``"unchecked"`` (the same grid relabelled in a way the
+        lattice's picture does not settle), ``"ids differ"`` or ``"no check"`` (no lattice
+        pose, or one of another picture).
     message : str
         For the user: what the lattice found and how it compares.
     distance_px : float
@@ -98,21 +104,27 @@ def compare(
     if not turned and columns == 0:
         return CrossCheck("agree", "Hough lattice: the same ids", dist[best])
     what = ", ".join(
-        ([f"{columns:+d} columns"] if columns else []) + (["half turned"] if turned else [])
+        ([f"by {abs(columns)} column{'s' if abs(columns) != 1 else ''}"] if columns else [])
+        + (["half turned"] if turned else [])
     )
-    by_convention = (columns == 0 or found.labelled_within_image) and (
-        not turned or found.half_turn_by_convention
+    # The lattice's flags say that some relabelling of that kind explained its picture as
+    # well, not which: where one is set, a difference of that kind is no word on the ids
+    # (neither a confirmation nor a contradiction); only a difference of a kind the
+    # lattice says its picture fixes contradicts the prediction.
+    unsettled = (columns != 0 and found.labelled_within_image) or (
+        turned and found.half_turn_by_convention
     )
-    if by_convention:
+    if unsettled:
         return CrossCheck(
-            "agree by convention",
-            f"Hough lattice: the same grid {what}, a labelling it calls a convention",
+            "unchecked",
+            f"Hough lattice: the same grid {what}, a difference its picture does not settle:"
+            " no word on the ids",
             dist[best],
         )
     return CrossCheck(
         "ids differ",
         f"ids differ: the Hough lattice labels the grid {what} from the prediction's, and"
-        " says the picture fixes its labelling",
+        " says its picture fixes its labelling",
         dist[best],
     )
 

@@ -87,7 +87,7 @@ class DetectConfig:
     # than the coarse pose it started from.
     contour_max_median_px: float = 8.0
     # The study's two ways checked against each other: with a prior, the Hough lattice is
-    # searched too (2-6 s more per 20 MP image) and an image whose ids the two give
+    # searched too (1 to 5 s more per 20 MP image) and an image whose ids the two give
     # differently is dropped (recon.cross_check).
     cross_check: bool = False
     cross_check_px: float = 5.0  # poses drawing the corners this near are one picture
@@ -107,6 +107,16 @@ class DetectConfig:
             raise ValueError("detection config: min_confidence must be in [0, 1]")
         if out.prior_sigma_m <= 0:
             raise ValueError("detection config: prior_sigma_m must be positive")
+        for name in ("cross_check_px", "contour_max_median_px", "max_agreement_px"):
+            if getattr(out, name) <= 0:
+                raise ValueError(f"detection config: {name} must be positive")
+        if out.predict.border_edge_min_px < 0:
+            raise ValueError("detection config: predict.border_edge_min_px must be >= 0")
+        if out.predict.samples_per_edge < max(2, out.corners.min_inliers):
+            raise ValueError(
+                "detection config: predict.samples_per_edge must be at least 2 and"
+                f" corners.min_inliers ({out.corners.min_inliers})"
+            )
         return out
 
 
@@ -146,6 +156,9 @@ def _fine(
     if config.contour_pass:
         # The study's corner finding first: from contours in regions sized from the
         # facets, to the pixel, tolerant of a start tens of pixels off.
+        # (A corner whose edge the border cuts gets a region sized from the part left:
+        # smaller, but predicting only whole-edged corners here lost 0.5 % of
+        # lawnmower's corners.)
         result = contour_pass(
             grey.full, camera, design, pose, config.predict, config.contours,
             config.contour_huber_px,
@@ -197,13 +210,20 @@ def _second_look(
     reprojection ``reproj`` (N, 2), moved by their facet's shift where the facet's other
     corners tell it, where the first measurement disagreed with it or found nothing."""
     again = np.flatnonzero(~meas.found | (agreement > config.max_agreement_px))
+    if not len(again):
+        return meas, agreement
+    # The final pose predicts the corners again; matched by id, as it may predict one
+    # more or fewer near the border or the receiver.
     pred2 = predict(camera, design, pose, config.predict)
-    if not len(again) or len(pred2) != len(pred) or not np.array_equal(pred2.ids, pred.ids):
+    row_of = {tuple(i): k for k, i in enumerate(pred2.ids.tolist())}
+    rows2 = np.array([row_of.get(tuple(i), -1) for i in pred.ids[again].tolist()], np.int64)
+    again, rows2 = again[rows2 >= 0], rows2[rows2 >= 0]
+    if not len(again):
         return meas, agreement
     usable = meas.found & (agreement <= config.facet_usable_px)
     shift = facet_shift_px(pred.ids[:, :2], meas.uv_px - reproj, usable)[again]
     shift = np.nan_to_num(shift)  # no word from the facet: the pose's reprojection
-    query = pred2.query.subset(again)
+    query = pred2.query.subset(rows2)
     query = replace(
         query, uv_px=query.uv_px + shift, edge_uv_px=query.edge_uv_px + shift[:, None, None, :]
     )
@@ -357,7 +377,9 @@ def _detect(
     if not isinstance(fine, str):
         result = _finish(grey, camera, design, fine, noise, config, name, method)
         result = replace(result, note=note, ids_by_convention=by_convention)
-        if config.cross_check and method == "predicted" and result.cam_from_world is not None:
+        # Clicked ids are taken as given: the check is of the drone prior's path.
+        drone_prior = prior is not None and (clicked is None or not len(clicked))
+        if config.cross_check and drone_prior and result.cam_from_world is not None:
             result = _checked(grey, camera, design, result, fine[1].points_world, config)
     else:
         result = ImageDetection(empty, None, fine)

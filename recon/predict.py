@@ -173,8 +173,9 @@ def predict(
     """Give the corners ``cam_from_world`` should see, with their edges to measure.
 
     Corners out of the field of view (tested before projecting: the lens model folds far
-    points back into the image), near the border, on facets seen from behind, or behind
-    the receiver tube are left out.
+    points back into the image), within ``border_px`` of the image's border, on facets
+    seen from behind, or behind the receiver tube are left out; an edge the border cuts
+    is sampled as far as it stays in (``border_edge_min_px``).
     """
     k = config.samples_per_edge
     # A first pass with coarse fractions gives each edge's length in pixels.

@@ -27,6 +27,7 @@ import numpy as np
 from detect.preprocess import read_grey
 from recon.cross_check import cross_check
 from recon.detect_image import detect_image
+from recon.predict import predict
 from scenes.config import load_scene, preset_names
 from scenes.scene import build_scene, corner_truth, render_image
 
@@ -72,11 +73,12 @@ def _bench_preset(name: str) -> dict:
         if result.skipped:
             skipped.append(f"{path.name}: {result.skipped}")
         else:
+            # As detect_image runs it with cross_check on: on the corners the final pose
+            # predicts in view (the decode is not counted: detection has done it).
+            grey = read_grey(path)
+            in_view = predict(scene.camera, scene.design, result.cam_from_world).points_world
             t0 = time.perf_counter()
-            check = cross_check(
-                read_grey(path), scene.camera, scene.design, result.cam_from_world,
-                design_corners.reshape(-1, 3),
-            )  # fmt: skip
+            check = cross_check(grey, scene.camera, scene.design, result.cam_from_world, in_view)
             check_ratios.append((time.perf_counter() - t0) / t_read)
             verdicts[check.verdict] = verdicts.get(check.verdict, 0) + 1
         truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, i)}

@@ -32,34 +32,52 @@ def _detect(scene, grey, view: int, cross_check: bool):
 @pytest.mark.parametrize("view", [0, 1])
 def test_the_lattice_confirms_the_predicted_ids(view):
     # The two views look from opposite sides: the lattice labels one of them half turned,
-    # a convention it states, and the predicted ids stand in both.
+    # a difference its picture does not settle (no word); the other with the same ids.
     scene, grey = _view(view)
     checked = _detect(scene, grey, view, cross_check=True)
     plain = _detect(scene, grey, view, cross_check=False)
     assert not checked.skipped, checked.skipped
-    assert "Hough lattice: the same" in checked.note, checked.note
+    assert ("the same ids" in checked.note) or ("half turned" in checked.note), checked.note
     assert score(scene, view, checked.observations)["wrong"] == 0
     np.testing.assert_array_equal(checked.observations.uv_px, plain.observations.uv_px)
 
 
-@pytest.mark.parametrize("by_convention", [False, True])
-def test_ids_the_lattice_reads_a_column_off(monkeypatch, by_convention):
-    # A lattice that labels the grid a column off and says the picture fixes that: one of
-    # the two ways is wrong, and the image is dropped. Called a convention, it is no
-    # contradiction.
+@pytest.mark.parametrize("columns", [-1, 1])
+@pytest.mark.parametrize("settled", [True, False])
+def test_ids_the_lattice_reads_a_column_off(monkeypatch, columns, settled):
+    # A lattice that labels the grid a column off and says its picture fixes that: one of
+    # the two ways is wrong, and the image is dropped. Where it says its picture does not
+    # settle the columns, that is no word on the ids, which stand.
     scene, grey = _view(0)
-    off = shifted(scene.cam_from_world[0], 1, column_pitch_m(scene.design))
-    found = NoPriorPose(off, "test lattice", labelled_within_image=by_convention)
+    off = shifted(scene.cam_from_world[0], columns, column_pitch_m(scene.design))
+    found = NoPriorPose(off, "test lattice", labelled_within_image=not settled)
     monkeypatch.setattr(cross_check_module, "pose_without_prior", lambda *a, **k: found)
     result = _detect(scene, grey, 0, cross_check=True)
-    if by_convention:
-        assert not result.skipped, result.skipped
-        assert "convention" in result.note
-        assert score(scene, 0, result.observations)["wrong"] == 0
-    else:
+    if settled:
         assert result.skipped.startswith("ids differ"), result.skipped
-        assert "1 columns" in result.skipped
+        assert "by 1 column " in result.skipped and "columns" not in result.skipped
         assert len(result.observations) == 0
+    else:
+        assert not result.skipped, result.skipped
+        assert "does not settle" in result.note and "by 1 column," in result.note
+        assert score(scene, 0, result.observations)["wrong"] == 0
+
+
+def test_clicked_ids_are_not_checked(monkeypatch):
+    # Clicked ids are taken as given: the lattice is not searched for them.
+    scene, grey = _view(0)
+    measured = _detect(scene, grey, 0, cross_check=False).observations
+    assert score(scene, 0, measured)["wrong"] == 0
+    clicks = measured.subset(np.arange(len(measured)) < 6)  # six corners with their true ids
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the lattice was searched for a clicked image")
+
+    monkeypatch.setattr(cross_check_module, "pose_without_prior", refuse)
+    config = replace(config_for(scene), cross_check=True)
+    result = detect_image(grey, "v", scene.camera, scene.design, None, config, clicks)
+    assert not result.skipped, result.skipped
+    assert len(result.observations) > len(clicks)
 
 
 def test_a_lattice_pose_of_another_picture_says_nothing():

@@ -334,7 +334,7 @@ def test_a_lit_band_beyond_the_outer_edge_is_left_out_of_its_fit():
     edge = 0.4
     lin = _banded_step(s, edge, 3.0)
     encoded = 255.0 * lin ** (1.0 / 2.2)
-    reach = _clear_reach_px(encoded, s, np.array([0.0]), np.array([4.0]), share=0.8)
+    reach = _clear_reach_px(encoded, s, np.array([0.0]), np.array([4.0]))
     assert 1.5 <= reach[0] <= 3.0
     sf = s[::2]
     cleared = fit_edge_models(lin[:, ::2], sf, np.array([0.0]), None, reach)
@@ -343,4 +343,15 @@ def test_a_lit_band_beyond_the_outer_edge_is_left_out_of_its_fit():
     assert not across.ok[0] or abs(across.edge_px[0] - edge) > 0.1
     # A clean step keeps its whole reach.
     clean = 255.0 * _banded_step(s, edge, 40.0) ** (1.0 / 2.2)
-    assert _clear_reach_px(clean, s, np.array([0.0]), np.array([4.0]), share=0.8)[0] == 4.0
+    assert _clear_reach_px(clean, s, np.array([0.0]), np.array([4.0]))[0] == 4.0
+    # ... and so does a faint one in noise (2.5 noise sigmas of contrast, the least an
+    # edge is kept with), but for a few profiles.
+    rng = np.random.default_rng(4)
+    faint = 100.0 + 20.0 * 0.5 * (1.0 + erf((s - edge) / (np.sqrt(2.0) * 1.5)))
+    noisy = faint[None, :] + rng.normal(0.0, 8.0, (400, len(s)))
+    reach = _clear_reach_px(noisy, s, np.full(400, edge), np.full(400, 4.0))
+    assert np.mean(reach < 4.0) < 0.1
+    # A profile running out of the picture (NaN) is not cut there.
+    outside = clean.copy()
+    outside[0, s > 2.0] = np.nan
+    assert _clear_reach_px(outside, s, np.array([0.0]), np.array([4.0]))[0] == 4.0

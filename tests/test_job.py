@@ -272,6 +272,11 @@ def test_job_config_file(tmp_path):
         ("[detection]\ncoarse = 1\n", r"bad\.toml: detection config\.coarse: expected a table"),
         ("[detection.coarse]\ncap = 1\n", r"bad\.toml: detection config\.coarse: unknown keys"),
         ("[detection]\nmin_confidence = {a = 1}\n", r"min_confidence is a setting, not a table"),
+        ("[detection]\ncross_check = 'false'\n", r"cross_check must be a bool, got 'false'"),
+        ("[detection]\nprior_sigma_m = '3'\n", r"prior_sigma_m must be a float"),
+        ("[detection.corners]\nmin_inliers = 2.5\n", r"min_inliers must be a whole number"),
+        ("[detection]\ncross_check_px = -1.0\n", r"cross_check_px must be positive"),
+        ("[detection.predict]\nsamples_per_edge = 1\n", r"samples_per_edge must be at least"),
     ):
         (tmp_path / "bad.toml").write_text(table)
         with pytest.raises(InputError, match=match):
