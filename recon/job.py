@@ -35,8 +35,8 @@ CACHE_VERSION = 1  # bump when the cache's format changes
 # The recon modules of the detector (besides detect/): their code is part of the cache key.
 _DETECTOR_MODULES = (
     "camera", "chamfer_fit", "checks", "clicks", "coarse_pose", "column_check", "cross_check",
-    "design", "detect_image", "files", "lattice_fit", "lattice_labels", "measure_pass",
-    "no_prior", "predict", "robust_pnp", "transforms",
+    "design", "detect_image", "files", "lattice_evidence", "lattice_fit", "lattice_labels",
+    "measure_pass", "no_prior", "predict", "robust_pnp", "transforms",
 )  # fmt: skip
 
 

@@ -1,12 +1,11 @@
-"""Poses of labelled lattices and their scores: the crossings a pose explains and misses,
-and the picture's edges its facet outlines lie on.
+"""Poses of labelled lattices and their scores: the crossings a pose explains and misses.
 
 Each labelling of an image lattice gives a pose (SQPnP) from its own crossings; the best
 of those reproject every design crossing, take the image crossings they explain, are
 fitted again to them, and are scored by how many they explain less the gap crossings
 they predict that are not there. A few crossings fix a pose that a wrong labelling fits
-as well, so the judge is :class:`EdgeEvidence`: every facet edge of the design drawn
-from the pose against the picture's edges (the chamfer fit of recon.chamfer_fit).
+as well, so the judge is recon.lattice_evidence: every facet edge of the design drawn
+from the pose against the picture's edges.
 """
 
 from __future__ import annotations
@@ -18,9 +17,7 @@ import cv2
 import numpy as np
 
 from detect.hough_grid import HoughGrid
-from detect.preprocess import edge_distance_map
 from recon.camera import Camera
-from recon.chamfer_fit import _DistanceMap, _inside, _Model, _project, _refine
 from recon.design import TroughDesign
 from recon.lattice_labels import DesignLattice, hypotheses, quad_hypotheses
 from recon.transforms import Rigid3
@@ -309,87 +306,3 @@ def quad_starts(
         fit = scorer.fit(pose)
         out.append(fit.pose if fit is not None and fit.rms_px <= config.max_rms_px else pose)
     return out
-
-
-@dataclass(frozen=True)
-class EdgeScore:
-    """How a pose's facet outlines lie on the picture's edges.
-
-    ``on_edge`` of its ``shown`` model points (in the picture, on facets seen from the
-    mirror side) lie within ``on_edge_px`` of an edge of their direction, ``off_edge``
-    farther than ``off_edge_px``; ``value`` is the first less ``off_edge_weight`` times
-    the second: the points of the picture's edges the pose explains, less those it draws
-    where there is none. Not a mean: a pose that puts half the collector out of the
-    picture explains fewer edges, not as many.
-    """
-
-    value: float
-    on_edge: int
-    off_edge: int
-    shown: int
-
-    @property
-    def share(self) -> float:
-        """Give the share of the shown model points on edges (0 when none is shown)."""
-        return self.on_edge / self.shown if self.shown else 0.0
-
-
-_NOTHING = EdgeScore(-np.inf, 0, 0, 0)
-
-
-class EdgeEvidence:
-    """Scores and refines poses by the design's facet edges against the picture's edges.
-
-    The picture's edges are read as the coarse search reads them
-    (detect.preprocess.edge_distance_map: gap lines and Canny edges, split into those
-    along the trough axis and the others), once per direction of the axis in the
-    picture the poses give (within ``axis_bin_deg``).
-    """
-
-    def __init__(
-        self, reduced: np.ndarray, camera_r: Camera, design: TroughDesign, config: NoPriorConfig
-    ) -> None:
-        self.reduced = reduced
-        self.camera_r = camera_r
-        self.design = design
-        self.config = config
-        self.model = _Model.of(design, config.points_per_edge)
-        self._maps: dict[int, _DistanceMap] = {}
-
-    def maps(self, pose: Rigid3) -> _DistanceMap:
-        """Give the distance maps for the trough axis's direction under ``pose``."""
-        c = self.camera_r
-        vanishing = c.matrix() @ pose.rotation[:, 1]
-        # The axis's direction at the picture's centre, towards its vanishing point.
-        towards = vanishing[:2] - vanishing[2] * np.array([c.cx, c.cy])
-        angle = np.degrees(np.arctan2(towards[1], towards[0])) % 180.0
-        key = round(angle / self.config.axis_bin_deg)
-        key %= round(180.0 / self.config.axis_bin_deg)
-        if key not in self._maps:
-            self._maps[key] = _DistanceMap(
-                edge_distance_map(self.reduced, self.config.evidence_cap_px, vanishing)
-            )
-        return self._maps[key]
-
-    def score(self, pose: Rigid3) -> EdgeScore:
-        """Give how ``pose``'s facet outlines lie on the picture's edges."""
-        cfg = self.config
-        points = self.model.points_m
-        dmap = self.maps(pose)
-        uv = _project(self.camera_r, pose, points)
-        shown = _inside(uv, *dmap.size)
-        normal = self.design.surface_normal(points[:, 0])
-        facing = np.einsum("ij,ij->i", normal, pose.centre() - points) > 0
-        # A drone sees the mirrors' face: a pose that shows mostly their backs (the
-        # camera under the collector, or behind it) is not a view of it.
-        if shown.sum() < 20 or facing[shown].mean() < cfg.min_facing_share:
-            return _NOTHING
-        shown &= facing
-        dist = dmap.sample(uv[shown], self.model.along[shown], cfg.evidence_cap_px)[:, 0]
-        on, off = int(np.sum(dist < cfg.on_edge_px)), int(np.sum(dist > cfg.off_edge_px))
-        return EdgeScore(on - cfg.off_edge_weight * off, on, off, int(shown.sum()))
-
-    def refine(self, pose: Rigid3) -> Rigid3:
-        """Give ``pose`` moved to bring the facet outlines onto the picture's edges."""
-        return _refine(self.camera_r, pose, self.model, self.maps(pose),
-                       self.config.evidence_cap_px)[0]  # fmt: skip

@@ -14,9 +14,9 @@ give a pose that the crossings near its reprojection confirm (quad_starts): clut
 crosses many gaps spoils every ordered labelling, not a quad clear of it.
 
 Crossings alone cannot judge: a pose has six unknowns, and a labelling a row or a column
-off fits its few crossings as well. The judge (:func:`judge`) is the whole design drawn
-from each pose, every facet edge against the picture's edges
-(recon.lattice_fit.EdgeEvidence): the best distinct pictures are refined by the chamfer
+off fits its few crossings as well. The judge (recon.lattice_evidence.judge) is the whole
+design drawn from each pose, every facet edge against the picture's edges
+(recon.lattice_evidence.EdgeEvidence): the best distinct pictures are refined by the chamfer
 fit, and the pose whose outlines lie on the most edges, less those it draws where there
 are none, wins. It must lead every other picture by ``tie_share``, else the view is
 refused as ambiguous (a wrong id is worse than no corner); it must put enough of its
@@ -32,7 +32,8 @@ collector's ends or a module gap are in view, the shifted labellings lose edges 
 and the columns are determined.
 
 The labellings live in recon.lattice_labels, their poses and scores in
-recon.lattice_fit; this module judges them and states the conventions. The caller still
+recon.lattice_fit, their judge in recon.lattice_evidence; this module gathers them and
+states the conventions. The caller still
 confirms the pose from the corners it predicts (recon.detect_image's acceptance).
 """
 
@@ -50,11 +51,12 @@ from detect.preprocess import GreyImage
 from detect.settings import FromTable
 from recon.camera import Camera
 from recon.design import TroughDesign
-from recon.lattice_fit import EdgeEvidence, EdgeScore, LatticeScorer, candidates, quad_starts
-from recon.lattice_labels import apart_px, design_lattice, lowest_column_in_view, relabellings
+from recon.lattice_evidence import EdgeEvidence, EdgeScore, judge
+from recon.lattice_fit import LatticeScorer, candidates, quad_starts
+from recon.lattice_labels import design_lattice, lowest_column_in_view
 from recon.transforms import Rigid3
 
-__all__ = ["NoPriorConfig", "NoPriorPose", "judge", "pose_without_prior"]
+__all__ = ["NoPriorConfig", "NoPriorPose", "pose_without_prior"]
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +96,7 @@ class NoPriorConfig(FromTable):
     quad_match_px: float = 6.0  # ... ranked by the crossings this near their reprojection,
     quad_starts: int = 60  # ... this many best handed to the judge
     # The judge: the design's facet edges drawn from each pose against the picture's
-    # edges (lattice_fit.EdgeEvidence), in reduced pixels.
+    # edges (lattice_evidence.EdgeEvidence), in reduced pixels.
     points_per_edge: int = 8  # model points per facet edge
     evidence_cap_px: float = 12.0  # distance-map cap: the chamfer fit's reach
     on_edge_px: float = 1.5  # a model point this near an edge of its direction is on it
@@ -158,7 +160,7 @@ class NoPriorPose:
         The lattice found (reduced pixels).
     edge_share : float
         Of the design's facet-edge points the pose puts in the picture, the share on the
-        picture's edges (lattice_fit.EdgeScore.share).
+        picture's edges (lattice_evidence.EdgeScore.share).
     """
 
     pose: Rigid3 | None
@@ -252,113 +254,6 @@ def pose_without_prior(
     message = _message(len(obs), len(grid), score, shifted, half_turn, low)
     log.debug("no prior: %s", message)
     return NoPriorPose(best, message, shifted, half_turn, rms, points, uv_full, grid, score.share)
-
-
-def judge(
-    evidence: EdgeEvidence, starts: list[Rigid3], config: NoPriorConfig
-) -> tuple[Rigid3, EdgeScore, bool, bool] | str:
-    """Give the pose whose facet outlines explain the picture's edges best, its score, and
-    whether a column shift or the half turn of it explains them as well; or why none is
-    trusted.
-
-    The starts are scored; the best of each distinct picture (at most
-    ``refine_pictures``), at its best relabelling, is refined by the chamfer fit and
-    scored again. A rival picture within ``tie_share`` of the best that is no relabelling
-    of it makes the view ambiguous; a relabelling of the best within
-    ``relabel_tie_share`` makes its ids a convention (among those within ``tie_share``,
-    the camera on the +x side, then the lowest columns, win), and one that scores better
-    by ``tie_share`` replaces it.
-    """
-    design, camera_r = evidence.design, evidence.camera_r
-    scored = sorted(((evidence.score(p), p) for p in _distinct(starts)), key=lambda r: -r[0].value)
-    seen: list[Rigid3] = []
-    pictures: list[tuple[EdgeScore, Rigid3]] = []
-    for score, pose in scored:
-        if len(seen) == config.refine_pictures or not np.isfinite(score.value):
-            break
-        if any(apart_px(camera_r, pose, p, design) <= config.same_picture_px for p in seen):
-            continue
-        seen.append(pose)
-        # A labelling a few columns off draws the right lattice in the wrong place.
-        options = [pose] + [p for p, _, _ in relabellings(pose, design, camera_r)]
-        start = max(options, key=lambda p: evidence.score(p).value)
-        refined = evidence.refine(start)
-        score = evidence.score(refined)
-        if np.isfinite(score.value):  # refined off the collector's face: dropped
-            pictures.append((score, refined))
-    if not pictures:
-        return "no labelling shows the collector's face"
-    pictures.sort(key=lambda r: -r[0].value)
-    score, best = pictures[0]
-    for _ in range(design.n_cols):
-        labelled = [
-            (evidence.score(p), p, t, k) for p, t, k in relabellings(best, design, camera_r)
-        ]
-        top = max(labelled, key=lambda r: r[0].value, default=None)
-        if top is None or top[0].value <= score.value + _tie(score, config):
-            break
-        best = evidence.refine(top[1])
-        score = evidence.score(best)
-    else:
-        return "no labelling settles: whole-column shifts keep explaining the picture better"
-    twins = [best] + [p for _, p, _, _ in labelled]
-    rivals = [
-        p for s, p in pictures[1:]
-        if s.value >= score.value - _tie(score, config)
-        and all(apart_px(camera_r, p, q, design) > config.same_picture_px for q in twins)
-    ]  # fmt: skip
-    if rivals:
-        return (
-            f"ambiguous: {len(rivals) + 1} poses that are not relabellings of each other "
-            f"put their facet edges on the picture's edges about as well (best "
-            f"{score.on_edge} of {score.shown} points): the view is refused"
-        )
-    if score.share < config.min_on_edge_share:
-        return (
-            f"the best labelling puts only {score.share:.0%} of its facet edges on the "
-            f"picture's edges (a right pose puts {config.min_on_edge_share:.0%} or more)"
-        )
-    # The conventional labelling is chosen among those that draw the picture as well as
-    # the best (within tie_share): its pose is the one measured from. Whether the ids are
-    # a convention is said of the wider set.
-    relabel_tie = config.relabel_tie_share * max(score.value, 0.0)
-    ties = [(s, p, t) for s, p, t, _ in labelled if s.value >= score.value - relabel_tie]
-    close = [(p, t) for s, p, t in ties if s.value >= score.value - _tie(score, config)]
-    chosen = min([(best, False), *close], key=lambda o: _convention(o[0], design, camera_r))[0]
-    shifted = any(not t for _, _, t in ties)
-    half_turn = any(t for _, _, t in ties)
-    return chosen, evidence.score(chosen), shifted, half_turn
-
-
-def _distinct(poses: list[Rigid3], apart_m: float = 0.02, apart_rad: float = 0.002) -> list[Rigid3]:
-    """Give ``poses`` less those within ``apart_m`` and ``apart_rad`` of an earlier one
-    (labellings of one lattice that agree give the same pose, over and over)."""
-    if not poses:
-        return []
-    centres = np.stack([p.centre() for p in poses])
-    axes = np.stack([p.rotation for p in poses])
-    keep: list[int] = []
-    for i in range(len(poses)):
-        if keep:
-            near = np.linalg.norm(centres[keep] - centres[i], axis=1) < apart_m
-            # The angle between two rotations from the trace of their quotient.
-            trace = np.einsum("kij,ij->k", axes[keep], axes[i])
-            turned = np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)) < apart_rad
-            if np.any(near & turned):
-                continue
-        keep.append(i)
-    return [poses[i] for i in keep]
-
-
-def _tie(score: EdgeScore, config: NoPriorConfig) -> float:
-    """Give how much less evidence than ``score`` still ties it."""
-    return config.tie_share * max(score.value, 0.0)
-
-
-def _convention(pose: Rigid3, design: TroughDesign, camera_r: Camera) -> tuple[bool, int]:
-    """Give the sort key of the conventional labelling: camera on the +x side, then the
-    lowest columns in view."""
-    return bool(pose.centre()[0] < 0), lowest_column_in_view(pose, design, camera_r)
 
 
 def _refine_full(

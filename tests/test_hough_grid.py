@@ -14,9 +14,9 @@ from detect.hough_grid import HoughGrid, HoughGridConfig, find_grid
 from detect.hough_masks import orientation
 from detect.preprocess import grey_from_array, grey_from_bytes, noise_sigma
 from recon.detect_image import detect_image
-from recon.lattice_fit import EdgeEvidence, EdgeScore
+from recon.lattice_evidence import EdgeEvidence, EdgeScore, judge
 from recon.lattice_labels import column_period, design_lattice, quad_hypotheses
-from recon.no_prior import NoPriorConfig, judge, pose_without_prior
+from recon.no_prior import NoPriorConfig, pose_without_prior
 from recon.transforms import Rigid3
 from scenes.config import load_scene, scene_from_dict
 from scenes.scene import build_scene, corner_truth, render_image
