@@ -7,13 +7,13 @@ same image, the lattice's pose is compared with the measured one through every
 relabelling the picture cannot tell apart (whole columns, the half turn):
 
 - the same labelling: the two ways agree;
-- a relabelling of a kind (whole columns, the half turn) the lattice says its picture
-  does not settle: no word on the ids, which stand as the prediction's column test gave
-  them. (The lattice says that some relabelling of the kind tied, not which; one off by
-  one column where only whole modules tied is not caught here);
-- a relabelling of a kind the lattice says the picture fixes (it saw the collector's end,
-  say): the two ways give the same grid different ids, and one of them is wrong. A wrong
-  id being the worst outcome, the image is dropped with both readings named;
+- a relabelling (whole columns, the half turn) that explained the lattice's picture as
+  well as its own labelling (one of its tied poses): no word on the ids, which stand as
+  the prediction's column test gave them;
+- any other relabelling (the lattice saw the collector's end, say, or a module gap that
+  only whole modules match): the two ways give the same grid different ids, and one of
+  them is wrong. A wrong id being the worst outcome, the image is dropped with both
+  readings named;
 - no relabelling near: the lattice found some other pose (receiver edges, a partial
   grid), or none at all; that says nothing of the ids, and the result stands as measured.
 
@@ -107,13 +107,18 @@ def compare(
         ([f"by {abs(columns)} column{'s' if abs(columns) != 1 else ''}"] if columns else [])
         + (["half turned"] if turned else [])
     )
-    # The lattice's flags say that some relabelling of that kind explained its picture as
-    # well, not which: where one is set, a difference of that kind is no word on the ids
-    # (neither a confirmation nor a contradiction); only a difference of a kind the
-    # lattice says its picture fixes contradicts the prediction.
-    unsettled = (columns != 0 and found.labelled_within_image) or (
-        turned and found.half_turn_by_convention
-    )
+    # A relabelling that explained the lattice's picture as well as its own (one of its
+    # tied poses) is no word on the ids, neither a confirmation nor a contradiction; any
+    # other contradicts the prediction. A lattice result without its tied poses says only
+    # which kinds of relabelling tied: a difference of such a kind goes unchecked.
+    if found.tied_poses:
+        unsettled = any(
+            _distance_px(camera, pose, p, points_world) <= agree_px for p in found.tied_poses
+        )
+    else:
+        unsettled = (columns != 0 and found.labelled_within_image) or (
+            turned and found.half_turn_by_convention
+        )
     if unsettled:
         return CrossCheck(
             "unchecked",

@@ -114,10 +114,10 @@ class EdgeEvidence:
 
 def judge(
     evidence: EdgeEvidence, starts: list[Rigid3], config: NoPriorConfig
-) -> tuple[Rigid3, EdgeScore, bool, bool] | str:
-    """Give the pose whose facet outlines explain the picture's edges best, its score, and
-    whether a column shift or the half turn of it explains them as well; or why none is
-    trusted.
+) -> tuple[Rigid3, EdgeScore, bool, bool, list[Rigid3]] | str:
+    """Give the pose whose facet outlines explain the picture's edges best, its score,
+    whether a column shift or the half turn of it explains them as well, and those tied
+    relabellings' poses; or why none is trusted.
 
     The starts are scored; the best of each distinct picture (at most
     ``refine_pictures``), at its best relabelling, is refined by the chamfer fit and
@@ -185,7 +185,8 @@ def judge(
     chosen = min([(best, False), *close], key=lambda o: _convention(o[0], design, camera_r))[0]
     shifted = any(not t for _, _, t in ties)
     half_turn = any(t for _, _, t in ties)
-    return chosen, evidence.score(chosen), shifted, half_turn
+    tied = [p for p in [best, *(p for _, p, _ in ties)] if p is not chosen]
+    return chosen, evidence.score(chosen), shifted, half_turn, tied
 
 
 def _distinct(poses: list[Rigid3], apart_m: float = 0.02, apart_rad: float = 0.002) -> list[Rigid3]:

@@ -161,6 +161,9 @@ class NoPriorPose:
     edge_share : float
         Of the design's facet-edge points the pose puts in the picture, the share on the
         picture's edges (lattice_evidence.EdgeScore.share).
+    tied_poses : tuple of Rigid3
+        The relabellings (whole columns, the half turn) that explain the picture's edges
+        as well as ``pose`` (reduced-picture fits): the labellings the flags speak of.
     """
 
     pose: Rigid3 | None
@@ -172,6 +175,7 @@ class NoPriorPose:
     uv_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     grid: HoughGrid | None = None
     edge_share: float = float("nan")
+    tied_poses: tuple[Rigid3, ...] = ()
 
 
 def pose_without_prior(
@@ -226,7 +230,7 @@ def pose_without_prior(
     judged = judge(evidence, starts, config)
     if isinstance(judged, str):
         return NoPriorPose(None, judged, grid=grid)
-    best, score, shifted, half_turn = judged
+    best, score, shifted, half_turn, tied = judged
     # The crossings the pose explains, of the reading that explains most: the pose's
     # evidence in the lattice's terms (and its full-resolution RMS).
     matched = [(g, LatticeScorer(g, camera_r, design, lattice, config).explained(best))
@@ -253,7 +257,9 @@ def pose_without_prior(
     low = lowest_column_in_view(best, design, camera_r)
     message = _message(len(obs), len(grid), score, shifted, half_turn, low)
     log.debug("no prior: %s", message)
-    return NoPriorPose(best, message, shifted, half_turn, rms, points, uv_full, grid, score.share)
+    return NoPriorPose(
+        best, message, shifted, half_turn, rms, points, uv_full, grid, score.share, tuple(tied)
+    )
 
 
 def _refine_full(

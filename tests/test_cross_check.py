@@ -91,3 +91,21 @@ def test_a_lattice_pose_of_another_picture_says_nothing():
     assert same.verdict == "agree" and same.distance_px < 1e-6
     none = compare(scene.camera, scene.design, pose, NoPriorPose(None, "no grid"), 5.0, corners)
     assert none.verdict == "no check" and "no grid" in none.message
+
+
+def test_only_the_lattices_tied_relabellings_go_unchecked():
+    # A lattice whose picture ties only a shift by two columns (a module's length, say)
+    # settles the others: a measured pose one column off contradicts it, two do not.
+    scene, _ = _view(0)
+    true = scene.cam_from_world[0]
+    pitch = column_pitch_m(scene.design)
+    corners = scene.design.corners_m().reshape(-1, 3)
+    found = NoPriorPose(
+        true, "t", labelled_within_image=True, tied_poses=(shifted(true, 2, pitch),)
+    )
+    one_off = compare(scene.camera, scene.design, shifted(true, 1, pitch), found, 5.0, corners)
+    assert one_off.ids_differ, one_off.message
+    two_off = compare(scene.camera, scene.design, shifted(true, 2, pitch), found, 5.0, corners)
+    assert two_off.verdict == "unchecked", two_off.message
+    same = compare(scene.camera, scene.design, true, found, 5.0, corners)
+    assert same.verdict == "agree"

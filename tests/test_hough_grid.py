@@ -307,7 +307,7 @@ def test_judge_refuses_two_pictures_that_explain_the_edges_alike():
     assert isinstance(verdict, str) and verdict.startswith("ambiguous")
     # A clear lead (a rival at 80 % of it) is taken.
     clear = _StubEvidence({x_true: 90.0, x_moved: 72.0}, camera_r, scene.design)
-    pose, score, _, _ = judge(clear, [moved, true], config)
+    pose, score, _, _, _ = judge(clear, [moved, true], config)
     assert score.value == 90.0 and np.allclose(pose.centre(), true.centre())
     # Too few points on edges is refused even with no rival.
     weak = _StubEvidence({x_true: 50.0}, camera_r, scene.design)
