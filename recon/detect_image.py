@@ -18,7 +18,10 @@ Pipeline (reference study, with the prediction method as the main path):
    confidence per corner (detect.confidence); corners far from the pose's reprojection
    are reported missing, never moved there; those and the corners not found get a second
    look in a 1 px window about the final pose's reprojection, kept only if they agree
-   with it to 0.35 px.
+   with it to 0.35 px;
+5. asked for (``cross_check``), the Hough lattice of the same image checks the ids of a
+   drone prior's detection (recon.cross_check): an image the two ways label differently
+   is dropped.
 """
 
 from __future__ import annotations
@@ -167,7 +170,8 @@ def _fine(
         # Where the contours do not give the facets (low sun, haze: Otsu splits a facet
         # by its shadows and reflections), their corners scatter by tens of pixels and
         # the refit pose is worse than the start; it is taken only if its corners agree.
-        if result.pose is not None and np.median(residual) <= config.contour_max_median_px:
+        agree = len(residual) > 0 and np.median(residual) <= config.contour_max_median_px
+        if result.pose is not None and agree:
             pose = result.pose
     result = None
     for i, search in enumerate(config.search_px):
