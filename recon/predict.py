@@ -206,8 +206,7 @@ def predict(
     frac = (t0[..., None] + share * (t1 - t0)[..., None]) / np.maximum(length_px[..., None], 1)
     edges = _edge_samples(camera, design, cam_from_world, sel, frac)
     border = config.border_px
-    inside = camera.in_image(np.nan_to_num(edges.uv.reshape(-1, 2), nan=-1e9), border)
-    inside = inside.reshape(len(sel), 2, k)
+    inside = edges.inside(camera, border)
     if config.border_edge_min_px > 0:
         # An edge running out of the picture is sampled only as far as it stays in: the
         # corners of a facet cut by the image border are measured from what is left.
@@ -218,12 +217,13 @@ def predict(
         t1 = np.where(cut, t1_cut, t1)
         again = np.flatnonzero(cut.any(axis=1) & usable.all(axis=1))
         if len(again):
-            frac[again] = (t0[again, :, None] + share * (t1 - t0)[again, :, None]) / np.maximum(
+            # Only the cut corners are sampled again.
+            frac_cut = (t0[again, :, None] + share * (t1 - t0)[again, :, None]) / np.maximum(
                 length_px[again, :, None], 1
             )
-            edges = _edge_samples(camera, design, cam_from_world, sel, frac)
-            inside = camera.in_image(np.nan_to_num(edges.uv.reshape(-1, 2), nan=-1e9), border)
-            inside = inside.reshape(len(sel), 2, k)
+            cut_edges = _edge_samples(camera, design, cam_from_world, sel[again], frac_cut)
+            edges = edges.with_rows(again, cut_edges)
+            inside[again] = cut_edges.inside(camera, border)
     uv, normal, t_px, gap_k = edges.uv, edges.normal, edges.t_px, edges.gap_px
     keep = edges.visible & camera.in_image(np.nan_to_num(edges.uv_corner, nan=-1e9), border)
     keep &= inside.all(axis=(1, 2))
@@ -243,6 +243,23 @@ class _EdgeSamples:
     t_px: np.ndarray  # (n, 2, k) distance from the corner
     gap_px: np.ndarray  # (n, 2, k) gap width beyond the edge; 0 where no facet is beyond
     visible: np.ndarray  # (n,) every point in the field of view
+
+    def inside(self, camera: Camera, border_px: float) -> np.ndarray:
+        """Tell which edge samples (n, 2, k) lie ``border_px`` inside the image."""
+        flat = np.nan_to_num(self.uv.reshape(-1, 2), nan=-1e9)
+        return camera.in_image(flat, border_px).reshape(self.uv.shape[:3])
+
+    def with_rows(self, rows: np.ndarray, other: _EdgeSamples) -> _EdgeSamples:
+        """Give these samples with corners ``rows`` replaced by ``other``'s (in order)."""
+
+        def put(mine: np.ndarray, theirs: np.ndarray) -> np.ndarray:
+            out = mine.copy()
+            out[rows] = theirs
+            return out
+
+        return _EdgeSamples(
+            **{f: put(getattr(self, f), getattr(other, f)) for f in self.__dataclass_fields__}
+        )
 
 
 def _edge_samples(

@@ -25,13 +25,17 @@ def _errors(scene, index: int, tmp_path) -> tuple[np.ndarray, int, int, str]:
     return found["errs"], found["wrong"], found["visible"], result.skipped
 
 
-def test_flat_scene_ids_exact_and_subpixel(tmp_path):
-    scene = small_scene()
+def _assert_flat_view_exact(scene, tmp_path) -> None:
+    """Assert view 0 of the flat ``scene`` detected with exact ids, to sub-pixel."""
     errs, wrong, visible, skipped = _errors(scene, 0, tmp_path)
     assert not skipped
     assert wrong == 0
     assert len(errs) >= 0.8 * visible
     assert np.median(errs) < 0.3
+
+
+def test_flat_scene_ids_exact_and_subpixel(tmp_path):
+    _assert_flat_view_exact(small_scene(), tmp_path)
 
 
 def test_noisy_scene_error_has_floor_and_ceiling(tmp_path):
@@ -102,12 +106,7 @@ def test_contours_that_scatter_do_not_move_the_pose(tmp_path, monkeypatch):
         return uv + 15.0 + rng.normal(0.0, 40.0, uv.shape), found
 
     monkeypatch.setattr(measure_pass_module, "contour_corners", scattered)
-    scene = small_scene()
-    errs, wrong, visible, skipped = _errors(scene, 0, tmp_path)
-    assert not skipped
-    assert wrong == 0
-    assert len(errs) >= 0.8 * visible
-    assert np.median(errs) < 0.3
+    _assert_flat_view_exact(small_scene(), tmp_path)
 
 
 def test_one_confidence_threshold_sets_what_is_reported():
