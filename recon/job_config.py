@@ -10,6 +10,8 @@ Example::
     first_gate_px = 40.0
     [reconstruction.bundle]   # recon.bundle.BundleConfig
     robust_loss = "huber"
+    [reconstruction.gaps]     # recon.gap_pairs.GapPairConfig
+    max_gap_px = 3.0
     [analysis]                # recon.analysis.AnalysisConfig
     slope_error_mrad = 2.5
 
@@ -26,6 +28,7 @@ from recon.analysis import AnalysisConfig
 from recon.block import BlockConfig
 from recon.checks import InputError
 from recon.detect_image import DetectConfig
+from recon.gap_pairs import GapPairConfig
 from recon.pipeline import PipelineConfig
 
 _TABLES = {"detection", "reconstruction", "analysis", "colmap_check"}
@@ -62,11 +65,15 @@ def load_job_config(path: Path | None) -> JobConfig:
         raise InputError(f"{path}: unknown table or key {unknown[0]!r} (known: {sorted(_TABLES)})")
     try:
         detection = DetectConfig.from_dict(data.get("detection", {}))
-        block = BlockConfig.from_dict(data.get("reconstruction", {}))
+        reconstruction = dict(data.get("reconstruction", {}))
+        gaps = GapPairConfig.from_dict(reconstruction.pop("gaps", {}))
+        block = BlockConfig.from_dict(reconstruction)
         analysis = AnalysisConfig.from_dict(data.get("analysis", {}), source="analysis")
     except (ValueError, TypeError) as exc:
         raise InputError(f"{path}: {exc}") from None
     check = data.get("colmap_check", True)
     if not isinstance(check, bool):
         raise InputError(f"{path}: colmap_check must be true or false")
-    return JobConfig(PipelineConfig(block=block, colmap_check=check), analysis, detection)
+    return JobConfig(
+        PipelineConfig(block=block, colmap_check=check, gaps=gaps), analysis, detection
+    )

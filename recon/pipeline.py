@@ -14,6 +14,7 @@ from recon.camera import Camera
 from recon.colmap_model import colmap_check
 from recon.design import TroughDesign
 from recon.frame_fit import fit_frame, transform_covariance
+from recon.gap_pairs import GapPairConfig, refine_gap_pairs
 from recon.reconstruction import Reconstruction
 from recon.tracks import Tracks, tracks_from_observations
 from recon.transforms import Rigid3, Sim3
@@ -32,6 +33,7 @@ class PipelineConfig:
 
     block: BlockConfig = field(default_factory=BlockConfig)
     colmap_check: bool = True  # adjust the same problem with pycolmap and compare
+    gaps: GapPairConfig = field(default_factory=GapPairConfig)  # corners across narrow gaps
 
 
 def design_points(design: TroughDesign, tracks: Tracks) -> np.ndarray:
@@ -130,6 +132,28 @@ def reconstruct_from_observations(
     corner_cov[r, c, k] = cov
     corner_views[r, c, k] = views
 
+    by_name = dict(zip(tracks.image_names, result.cams_from_world, strict=True))
+    poses_trough = tuple(
+        None if by_name.get(n) is None else cam_from_trough(by_name[n], sim)
+        for n in observations.image_names
+    )
+    # Residuals and inliers per observation, in the order given.
+    residuals = np.full((len(observations), 2), np.nan)
+    inlier = np.zeros(len(observations), bool)
+    residuals[tracks.observation_index] = result.residuals_px
+    inlier[tracks.observation_index] = result.inlier
+    gaps = refine_gap_pairs(
+        result.camera,
+        poses_trough,
+        observations,
+        inlier,
+        corners,
+        corner_cov,
+        design.corners_m(),
+        result.variance_factor,
+        config.gaps,
+    )
+    corners, corner_cov = gaps.corners_m, gaps.cov_m2
     stats = {
         "bundle": {
             "message": result.message,
@@ -141,20 +165,16 @@ def reconstruct_from_observations(
             "inliers": int(result.inlier.sum()),
         },
         "frame_fit": {"message": frame.message, "scale": sim.scale, "rms_mm": 1e3 * frame.rms_m},
+        "gaps": {
+            "pairs": gaps.pairs,
+            "corners_solved_again": int(gaps.refined.sum()),
+            "chains": gaps.chains,
+            "chains_without_anchor": gaps.chains_singular,
+        },
     }
     if config.colmap_check:
         stats["colmap_check"] = _colmap_check(camera, tracks, result, known, config, sim.scale)
 
-    by_name = dict(zip(tracks.image_names, result.cams_from_world, strict=True))
-    poses_trough = tuple(
-        None if by_name.get(n) is None else cam_from_trough(by_name[n], sim)
-        for n in observations.image_names
-    )
-    # Residuals and inliers per observation, in the order given.
-    residuals = np.full((len(observations), 2), np.nan)
-    inlier = np.zeros(len(observations), bool)
-    residuals[tracks.observation_index] = result.residuals_px
-    inlier[tracks.observation_index] = result.inlier
     skipped = [
         {"image": name, "reason": "not posed: too few corners tied to the rest of the flight"}
         for name, pose in zip(observations.image_names, poses_trough, strict=True)

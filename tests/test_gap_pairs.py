@@ -1,0 +1,189 @@
+"""Corners across narrow column gaps solved from the gap's centre, against a scene's truth."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from recon.analysis import AnalysisConfig, analyse
+from recon.analysis.score import score_against_truth
+from recon.gap_pairs import GapPairConfig, refine_gap_pairs
+from recon.job_config import load_job_config
+from recon.pipeline import PipelineConfig, reconstruct_from_observations
+from recon.transforms import umeyama
+from scenes.config import load_scene
+from scenes.observe import truth_observations
+from scenes.scene import build_scene, truth_dict
+
+
+@pytest.fixture(scope="module")
+def orbit():
+    # The ET-150 orbit's geometry (16 views), no rendering: truth gives the pixels. Its
+    # column gaps are 10 mm, about 2 px in these views.
+    config, folder = load_scene("et150-orbit")
+    scene = build_scene(config, folder)
+    return scene, truth_dict(scene)
+
+
+def _unit_normal(a, b):
+    t = (b - a) / np.linalg.norm(b - a)
+    return np.array([-t[1], t[0]])
+
+
+def _narrow_pairs(scene, obs, max_gap_px: float = 3.0):
+    """Give (a, b, n, e, width) for observation pairs across a column gap narrower than
+    max_gap_px: n across the gap, e along the corners' x edge, width the design's across."""
+    key = {
+        (int(i), int(r), int(c), int(k)): j
+        for j, (i, r, c, k) in enumerate(
+            zip(obs.image_index, obs.row, obs.col, obs.corner, strict=True)
+        )
+    }
+    design = scene.design.corners_m()
+    out = []
+    for (i, r, c, k), a in key.items():
+        if k not in (2, 3):
+            continue
+        b = key.get((i, r, c + 1, {3: 0, 2: 1}[k]))
+        if b is None:
+            continue
+        # this corner, the one across, the x partner (y edge) and the y partner (x edge)
+        here, there, x_end, y_end = scene.camera.project_world(
+            np.stack(
+                [
+                    design[r, c, k],
+                    design[r, c + 1, {3: 0, 2: 1}[k]],
+                    design[r, c, 5 - k],
+                    design[r, c, 3 - k],
+                ]
+            ),
+            scene.cam_from_world[i],
+        )
+        n = _unit_normal(here, x_end)
+        e = (y_end - here) / np.linalg.norm(y_end - here)
+        if abs(n @ (there - here)) < max_gap_px:
+            out.append((a, b, n, e, n @ (there - here)))
+    return out
+
+
+def _shrunk(scene, obs, gain: float):
+    """Give observations whose narrow-gap widths follow the truth by ``gain`` only.
+
+    What the detector does under blur: each gap's centre line is kept and its width across
+    is the design's plus ``gain`` of the true difference; each corner, the meeting of its
+    y edge (moved across) and its x edge, slides along the x edge.
+    """
+    uv = obs.uv_px.copy()
+    for a, b, n, e, design_width in _narrow_pairs(scene, obs):
+        width = n @ (uv[b] - uv[a])
+        change = (1.0 - gain) * (width - design_width) / 2.0  # across, for each edge
+        slide = e * change / (n @ e)
+        uv[a] += slide
+        uv[b] -= slide
+    return dataclasses.replace(obs, uv_px=uv)
+
+
+def _true_corners(scene):
+    return scene.facets.corners_m().reshape(scene.design.n_rows, scene.design.n_cols, 4, 3)
+
+
+def test_noise_free_gap_centres_give_the_true_corners(orbit):
+    scene, truth = orbit
+    obs = _shrunk(scene, truth_observations(truth), gain=0.0)
+    true = _true_corners(scene)
+    start = true + np.random.default_rng(3).normal(0.0, 0.003, true.shape)  # 3 mm off
+    cov = np.broadcast_to(1e-6 * np.eye(3), (*true.shape[:3], 3, 3)).copy()
+    result = refine_gap_pairs(
+        scene.camera,
+        tuple(scene.cam_from_world),
+        obs,
+        np.ones(len(obs), bool),
+        start,
+        cov,
+        scene.design.corners_m(),
+        1.0,
+    )
+    assert result.pairs == len(_narrow_pairs(scene, obs)) > 300
+    assert result.chains == 8 and result.chains_singular == 0  # 4 rows x 2 sides, one module
+    assert result.refined.all()
+    error_mm = 1e3 * np.linalg.norm(result.corners_m - true, axis=-1)
+    # Exact but for the directions, which are the design's, not the canted facets' own.
+    assert error_mm.max() < 1e-3
+    # The widths alone were wrong: the plain adjustment of these pixels is not this close.
+    plain = reconstruct_from_observations(
+        obs, scene.camera, scene.design, config=PipelineConfig(gaps=GapPairConfig(enabled=False))
+    )
+    found = plain.corners_trough_m.reshape(-1, 3)
+    aligned = umeyama(found, true.reshape(-1, 3)).apply(found)
+    assert np.max(1e3 * np.linalg.norm(aligned - true.reshape(-1, 3), axis=1)) > 1.0
+
+
+def test_chain_without_anchor_is_left_as_adjusted(orbit):
+    scene, truth = orbit
+    obs = truth_observations(truth)
+    # Without a module end on either side every observation is paired: the facets could
+    # all slide in turn, +y and -y, without changing any gap's centre.
+    ends = ((obs.col == 0) & np.isin(obs.corner, (0, 1))) | (
+        (obs.col == scene.design.n_cols - 1) & np.isin(obs.corner, (2, 3))
+    )
+    obs = obs.subset(~ends)
+    true = _true_corners(scene)
+    true[:, 0, [0, 1]] = np.nan
+    true[:, -1, [2, 3]] = np.nan
+    cov = np.broadcast_to(1e-6 * np.eye(3), (*true.shape[:3], 3, 3)).copy()
+    config = GapPairConfig(max_gap_px=50.0)  # every column gap read by its centre
+    result = refine_gap_pairs(
+        scene.camera,
+        tuple(scene.cam_from_world),
+        obs,
+        np.ones(len(obs), bool),
+        true,
+        cov,
+        scene.design.corners_m(),
+        1.0,
+        config,
+    )
+    assert result.chains == 0 and result.chains_singular == 8
+    assert not result.refined.any()
+    np.testing.assert_array_equal(result.corners_m, true)
+
+
+def _canting_rmse(rec, truth):
+    score = score_against_truth(analyse(rec, AnalysisConfig()), rec, truth)
+    return np.array([score["canting_rmse_mrad"][a] for a in "xyz"]), score
+
+
+def test_noisy_shrunk_widths_canting_recovered_and_sigmas_honest(orbit):
+    scene, truth = orbit
+    obs = truth_observations(truth, 0.1, np.random.default_rng(5))
+    obs = _shrunk(scene, obs, gain=0.0)  # widths all from the prior, as on et150-hard
+    priors = dict(zip(scene.image_names, scene.prior_cam_from_world, strict=True))
+    off = PipelineConfig(gaps=GapPairConfig(enabled=False))
+    plain, _ = _canting_rmse(
+        reconstruct_from_observations(obs, scene.camera, scene.design, priors, off), truth
+    )
+    rec = reconstruct_from_observations(obs, scene.camera, scene.design, priors)
+    solved, score = _canting_rmse(rec, truth)
+    assert rec.stats["gaps"]["pairs"] > 300 and rec.stats["gaps"]["chains"] == 8
+    # 0.1 px of noise on unbiased pixels gives about 0.12 mrad (x and y); the widths of
+    # the prior make that 0.33 and 0.45 (seeds 5 and 6), the chains bring it to 0.15.
+    assert np.all(plain[:2] > 0.3)
+    assert np.all((solved[:2] > 0.05) & (solved[:2] < 0.2))
+    assert 0.6 < score["canting_z_score_rms"] < 1.5
+
+
+def test_gaps_table_is_read_and_checked(tmp_path):
+    path = tmp_path / "job.toml"
+    path.write_text(
+        "[reconstruction]\nfirst_gate_px = 30.0\n[reconstruction.gaps]\nmax_gap_px = 2.0\n"
+    )
+    config = load_job_config(path)
+    assert config.pipeline.gaps.max_gap_px == 2.0
+    assert config.pipeline.block.first_gate_px == 30.0
+    path.write_text("[reconstruction.gaps]\nmax_gap = 2.0\n")
+    with pytest.raises(Exception, match="max_gap"):
+        load_job_config(path)
+    with pytest.raises(ValueError, match="length_sigma_mm"):
+        GapPairConfig(length_sigma_mm=0.0)
