@@ -5,6 +5,8 @@ Used to test and measure the reconstruction apart from the detector.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from detect.observations import Observations
@@ -56,3 +58,72 @@ def truth_observations(
         np.ones(n),
         np.full(n, "truth"),
     )
+
+
+def with_design_gap_widths(
+    observations: Observations,
+    camera,
+    design,
+    cams_from_world: list,
+    gain: float = 0.0,
+    max_gap_px: float = 3.0,
+) -> Observations:
+    """Give observations whose narrow column gaps have the detector's widths under blur.
+
+    What the detector does where a gap is narrower than its blur: the gap's centre line is
+    kept and its width across is the design's plus ``gain`` of the true difference from it.
+    Each corner, the meeting of its y edge (moved across) and its x edge, slides along the
+    x edge. Pairs are the two observations across a gap in one image, the gap narrower than
+    ``max_gap_px`` there as the design draws it.
+
+    Parameters
+    ----------
+    observations : Observations
+    camera : recon.camera.Camera
+    design : recon.design.TroughDesign
+    cams_from_world : list of Rigid3
+        The true pose of each of ``observations.image_names``.
+    gain : float
+        0: widths all from the design (et150-hard); 1: unchanged.
+    max_gap_px : float
+    """
+    key = {
+        (int(i), int(r), int(c), int(k)): j
+        for j, (i, r, c, k) in enumerate(
+            zip(
+                observations.image_index,
+                observations.row,
+                observations.col,
+                observations.corner,
+                strict=True,
+            )
+        )
+    }
+    corners = design.corners_m()
+    uv = observations.uv_px.copy()
+    for (i, r, c, k), a in key.items():
+        b = key.get((i, r, c + 1, {3: 0, 2: 1}.get(k, -1)))
+        if b is None:
+            continue
+        # this corner, the one across, its x partner (y edge) and its y partner (x edge)
+        here, there, x_end, y_end = camera.project_world(
+            np.stack(
+                [
+                    corners[r, c, k],
+                    corners[r, c + 1, 3 - k],
+                    corners[r, c, 5 - k],
+                    corners[r, c, 3 - k],
+                ]
+            ),
+            cams_from_world[i],
+        )
+        along = (x_end - here) / np.linalg.norm(x_end - here)
+        across = np.array([-along[1], along[0]])
+        design_width = across @ (there - here)
+        if abs(design_width) >= max_gap_px:
+            continue
+        slide = (y_end - here) / np.linalg.norm(y_end - here)
+        change = (1.0 - gain) * (across @ (uv[b] - uv[a]) - design_width) / 2.0
+        uv[a] += slide * change / (across @ slide)
+        uv[b] -= slide * change / (across @ slide)
+    return replace(observations, uv_px=uv)

@@ -16,9 +16,10 @@ import numpy as np
 
 from recon.analysis import AnalysisConfig, analyse
 from recon.analysis.score import score_against_truth
-from recon.pipeline import reconstruct_from_observations
+from recon.gap_pairs import GapPairConfig
+from recon.pipeline import PipelineConfig, reconstruct_from_observations
 from scenes.config import load_scene
-from scenes.observe import truth_observations
+from scenes.observe import truth_observations, with_design_gap_widths
 from scenes.scene import build_scene, truth_dict
 
 log = logging.getLogger("bench_chain")
@@ -57,6 +58,28 @@ def chain_scores(preset: str, noise_px: float, trials: int = TRIALS) -> dict:
     return out
 
 
+def design_width_scores(preset: str, noise_px: float = 0.1) -> dict:
+    """Give canting RMSE (x, y, z) with the narrow gaps' widths the design's, gaps on and off.
+
+    The detector's bias under blur (recon.gap_pairs): truth pixels plus noise, then each
+    narrow column gap's width set to the design's about its true centre line.
+    """
+    config, folder = load_scene(preset)
+    scene = build_scene(config, folder)
+    truth = truth_dict(scene)
+    priors = dict(zip(scene.image_names, scene.prior_cam_from_world, strict=True))
+    obs = truth_observations(truth, noise_px, np.random.default_rng([0, 7]))
+    obs = with_design_gap_widths(obs, scene.camera, scene.design, scene.cam_from_world)
+    out = {}
+    for label, enabled in (("gaps_solved", True), ("as_adjusted", False)):
+        pipeline = PipelineConfig(gaps=GapPairConfig(enabled=enabled))
+        rec = reconstruct_from_observations(obs, scene.camera, scene.design, priors, pipeline)
+        score = score_against_truth(analyse(rec, AnalysisConfig()), rec, truth)
+        out[label] = {k: round(v, 4) for k, v in score["canting_rmse_mrad"].items()}
+        out[label]["z_score"] = round(score["canting_z_score_rms"], 3)
+    return out
+
+
 def run() -> dict:
     """Give ``chain`` figures per preset and pixel noise, plus the issue-5 keys at 0.1 px."""
     logging.getLogger("recon").setLevel(logging.WARNING)
@@ -73,6 +96,7 @@ def run() -> dict:
         "focal_length_error_mm": {p: headline[p]["focal_length_error_mm"] for p in PRESETS},
         "intercept_error": {p: headline[p]["intercept_error"] for p in PRESETS},
         "chain_input_noise_px": PIXEL_NOISE_PX[0],
+        "chain_design_gap_widths": {p: design_width_scores(p) for p in PRESETS},
     }
 
 

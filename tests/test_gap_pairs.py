@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -14,7 +12,7 @@ from recon.job_config import load_job_config
 from recon.pipeline import PipelineConfig, reconstruct_from_observations
 from recon.transforms import umeyama
 from scenes.config import load_scene
-from scenes.observe import truth_observations
+from scenes.observe import truth_observations, with_design_gap_widths
 from scenes.scene import build_scene, truth_dict
 
 
@@ -27,62 +25,8 @@ def orbit():
     return scene, truth_dict(scene)
 
 
-def _unit_normal(a, b):
-    t = (b - a) / np.linalg.norm(b - a)
-    return np.array([-t[1], t[0]])
-
-
-def _narrow_pairs(scene, obs, max_gap_px: float = 3.0):
-    """Give (a, b, n, e, width) for observation pairs across a column gap narrower than
-    max_gap_px: n across the gap, e along the corners' x edge, width the design's across."""
-    key = {
-        (int(i), int(r), int(c), int(k)): j
-        for j, (i, r, c, k) in enumerate(
-            zip(obs.image_index, obs.row, obs.col, obs.corner, strict=True)
-        )
-    }
-    design = scene.design.corners_m()
-    out = []
-    for (i, r, c, k), a in key.items():
-        if k not in (2, 3):
-            continue
-        b = key.get((i, r, c + 1, {3: 0, 2: 1}[k]))
-        if b is None:
-            continue
-        # this corner, the one across, the x partner (y edge) and the y partner (x edge)
-        here, there, x_end, y_end = scene.camera.project_world(
-            np.stack(
-                [
-                    design[r, c, k],
-                    design[r, c + 1, {3: 0, 2: 1}[k]],
-                    design[r, c, 5 - k],
-                    design[r, c, 3 - k],
-                ]
-            ),
-            scene.cam_from_world[i],
-        )
-        n = _unit_normal(here, x_end)
-        e = (y_end - here) / np.linalg.norm(y_end - here)
-        if abs(n @ (there - here)) < max_gap_px:
-            out.append((a, b, n, e, n @ (there - here)))
-    return out
-
-
 def _shrunk(scene, obs, gain: float):
-    """Give observations whose narrow-gap widths follow the truth by ``gain`` only.
-
-    What the detector does under blur: each gap's centre line is kept and its width across
-    is the design's plus ``gain`` of the true difference; each corner, the meeting of its
-    y edge (moved across) and its x edge, slides along the x edge.
-    """
-    uv = obs.uv_px.copy()
-    for a, b, n, e, design_width in _narrow_pairs(scene, obs):
-        width = n @ (uv[b] - uv[a])
-        change = (1.0 - gain) * (width - design_width) / 2.0  # across, for each edge
-        slide = e * change / (n @ e)
-        uv[a] += slide
-        uv[b] -= slide
-    return dataclasses.replace(obs, uv_px=uv)
+    return with_design_gap_widths(obs, scene.camera, scene.design, scene.cam_from_world, gain)
 
 
 def _true_corners(scene):
@@ -105,7 +49,7 @@ def test_noise_free_gap_centres_give_the_true_corners(orbit):
         scene.design.corners_m(),
         1.0,
     )
-    assert result.pairs == len(_narrow_pairs(scene, obs)) > 300
+    assert result.pairs > 600  # 16 views, up to 48 a view (4 rows x 6 gaps x 2 ends)
     assert result.chains == 8 and result.chains_singular == 0  # 4 rows x 2 sides, one module
     assert result.refined.all()
     error_mm = 1e3 * np.linalg.norm(result.corners_m - true, axis=-1)
