@@ -152,14 +152,7 @@ class Problem:
         if not with_jacobian:
             return uv, None
         m, n_i = len(z), len(self.intrinsics)
-        inv_z = 1.0 / z
-        d_dist = cam._distort_jacobian(xy)
-        # d uv / d pc = diag(f) D_dist [[1/z, 0, -x/z], [0, 1/z, -y/z]]
-        a = np.empty((m, 2, 3))
-        a[:, :, :2] = d_dist * inv_z[:, None, None]
-        a[:, :, 2] = -np.einsum("mij,mj->mi", d_dist, xy) * inv_z[:, None]
-        a[:, 0] *= cam.fx
-        a[:, 1] *= cam.fy
+        a = cam.project_jacobian(pc)  # d uv / d pc
         out = np.empty((m, 2, 6 + n_i + 3))  # filled in place: no concatenation copies
         jl = left_jacobian(poses[:, :3])[self.cam_of_obs]
         out[:, :, :3] = np.cross(rx[:, None, :], a) @ jl  # rows of -a [rx]x are rx x a_i

@@ -152,6 +152,23 @@ class Camera:
         xy_d = self.distort(xy)
         return np.stack([self.fx * xy_d[:, 0] + self.cx, self.fy * xy_d[:, 1] + self.cy], axis=1)
 
+    def project_jacobian(self, points_cam: np.ndarray) -> np.ndarray:
+        """Give d(raw pixel)/d(camera-frame point), shape (N, 3) -> (N, 2, 3).
+
+        ``diag(f) D_dist [[1/z, 0, -x/z], [0, 1/z, -y/z]]`` with x, y normalised; times a
+        pose's rotation it is the derivative by the world point.
+        """
+        points_cam = as_points(points_cam, 3, "points_cam")
+        inv_z = 1.0 / points_cam[:, 2]
+        xy = points_cam[:, :2] * inv_z[:, None]
+        d_dist = self._distort_jacobian(xy)
+        jac = np.empty((len(xy), 2, 3))
+        jac[:, :, :2] = d_dist * inv_z[:, None, None]
+        jac[:, :, 2] = -np.einsum("mij,mj->mi", d_dist, xy) * inv_z[:, None]
+        jac[:, 0] *= self.fx
+        jac[:, 1] *= self.fy
+        return jac
+
     def project_world(self, points_world: np.ndarray, cam_from_world: Rigid3) -> np.ndarray:
         """Give raw pixels, shape (N, 2), of world points (N, 3) seen from ``cam_from_world``."""
         return self.project(cam_from_world.apply(as_points(points_world, 3, "points_world")))

@@ -1,10 +1,10 @@
 """Corners either side of a narrow gap: an image gives the gap's centre, not its width.
 
-The column gaps of a module are narrow: the ET-150's are 10 mm, 2 px from 35 m, under the
-blur of the lens and the motion. The detector finds the dark line's centre to about 0.1 px
-in any image, but the two edges it is made of only with the design width as a prior, so a
-facet displaced across the gap is measured moving a part of the way (0.6 of it on
-et150-orbit, none on et150-hard). Every image is pulled the same way, so the adjustment
+The column gaps of a module are narrow: the ET-150's are 10 mm, 2 px from the orbit's
+15 m, under the blur of the lens and the motion. The detector finds the dark line's centre
+to about 0.1 px in any image, but the two edges it is made of only with the design width
+as a prior, so a facet displaced across the gap is measured moving a part of the way (0.6
+of it on et150-orbit, none on et150-hard). Every image is pulled the same way, so the adjustment
 cannot undo it. On the demo's flight that bias was most of the canting error: 0.32 mrad,
 and 0.07 with the true widths and the measured centres.
 
@@ -16,8 +16,9 @@ cameras as adjusted. In each image the two observations across a narrow gap coun
 centre across it and each by its place across its other edge; one whose partner was not
 found counts by the latter only. Each facet's two corners on the chain's side are held the
 design length apart. The module's end corners (beside a wide gap) and any image in which
-the gap is wide enough to be resolved anchor the chain; a chain with no anchor is left as
-adjusted.
+the gap is wide enough to be resolved anchor the chain (one observation counted by both
+pixels is enough); a chain with no anchor is left as adjusted. The row gaps (20 mm) and
+the rim are taken to be read: at 4 px on et150-orbit they are.
 """
 
 from __future__ import annotations
@@ -29,15 +30,22 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from detect.observations import Observations
 from detect.settings import settings_from_dict
 from recon.camera import Camera
 from recon.transforms import Rigid3
 
 log = logging.getLogger(__name__)
 
-# Corner k's partner at the facet's other y end (same x side), and at its other x end.
-_Y_PARTNER = {0: 3, 3: 0, 1: 2, 2: 1}
-_X_PARTNER = {0: 1, 1: 0, 2: 3, 3: 2}
+# Corner k's partner at its facet's other y end (the x edge between them runs along y) and
+# at its other x end (the y edge, along a column gap); and the corner across the column
+# gap, of the facet at col + 1 for k = 2, 3 and at col - 1 for k = 0, 1 (DESIGN.md).
+Y_PARTNER = {0: 3, 3: 0, 1: 2, 2: 1}
+X_PARTNER = {0: 1, 1: 0, 2: 3, 3: 2}
+ACROSS = {3: 0, 2: 1, 0: 3, 1: 2}
+# The lengths' rows and the covariance scale with the adjustment's variance factor, floored
+# here (px^2): noise-free pixels must not let the lengths vanish.
+_VARIANCE_FLOOR_PX2 = 0.02**2
 
 
 @dataclass(frozen=True)
@@ -73,12 +81,14 @@ class GapPairResult:
     corners_m : (R, C, 4, 3) ndarray
     cov_m2 : (R, C, 4, 3, 3) ndarray
     refined : (R, C, 4) bool ndarray
-        Corners of a chain that had at least one pair read by its centre.
+        Corners of the chains solved (each had a pair read by its centre, and an anchor).
     pairs : int
-        Image pairs of observations read by their centre.
+        Pairs of observations (one image, two sides of a narrow gap) read by their centre.
     chains : int
-        Chains solved; ``chains_singular`` more were left as adjusted (no anchor).
-    chains_singular : int
+        Chains solved.
+    chains_unanchored : int
+        Chains left as adjusted: every observation in them was paired or alone at its gap,
+        so their facets could slide in turn along y without changing what was read.
     """
 
     corners_m: np.ndarray
@@ -86,21 +96,109 @@ class GapPairResult:
     refined: np.ndarray
     pairs: int
     chains: int
-    chains_singular: int
+    chains_unanchored: int
 
 
-def _point_jacobian(camera: Camera, pose: Rigid3, points: np.ndarray) -> np.ndarray:
-    """Give d(raw pixel)/d(world point), shape (N, 3) -> (N, 2, 3)."""
-    cam = pose.apply(points)
-    z = cam[:, 2]
-    xy = cam[:, :2] / z[:, None]
-    d_xy = np.zeros((len(cam), 2, 3))
-    d_xy[:, 0, 0] = 1.0 / z
-    d_xy[:, 1, 1] = 1.0 / z
-    d_xy[:, :, 2] = -xy / z[:, None]
-    d_dist = camera._distort_jacobian(xy)
-    focal = np.array([camera.fx, camera.fy])[None, :, None]
-    return focal * (d_dist @ d_xy) @ pose.rotation
+@dataclass(frozen=True)
+class _Observed:
+    """The observations used, with their two directions in the image.
+
+    ``frame[j, 0]`` is the unit normal of observation j's x edge (the edge along the trough
+    axis, beside a row gap or the rim), ``frame[j, 1]`` that of its y edge (across the column
+    gap). The detector reads a narrow gap's width from its prior: the corner's y edge then
+    moves across, and the corner slides along its x edge, so only its place across the x
+    edge is free of that.
+    """
+
+    uv: np.ndarray  # (N, 2) raw px
+    image: np.ndarray  # (N,) index into the poses
+    point: np.ndarray  # (N,) flat corner index into (R, C, 4)
+    sqrt_w: np.ndarray  # (N,) square root of the adjustment's weight
+    frame: np.ndarray  # (N, 2, 2)
+
+
+def _observed(
+    camera: Camera,
+    poses: tuple[Rigid3 | None, ...],
+    observations: Observations,
+    use: np.ndarray,
+    weight: np.ndarray,
+    design_corners_m: np.ndarray,
+) -> _Observed:
+    """Give the used observations (``use``, (N,) bool) and their edge normals."""
+    shape = design_corners_m.shape[:3]
+    idx = np.flatnonzero(use)
+    point = np.ravel_multi_index(
+        (observations.row[idx], observations.col[idx], observations.corner[idx]), shape
+    )
+    image = observations.image_index[idx]
+    r, c, k = np.unravel_index(point, shape)
+    frame = np.empty((len(idx), 2, 2))
+    for i in np.unique(image):
+        sel = np.flatnonzero(image == i)
+        here = camera.project_world(design_corners_m[r[sel], c[sel], k[sel]], poses[i])
+        for row, partner in enumerate((Y_PARTNER, X_PARTNER)):
+            ends = [partner[q] for q in k[sel]]
+            there = camera.project_world(design_corners_m[r[sel], c[sel], ends], poses[i])
+            t = (there - here) / np.linalg.norm(there - here, axis=1, keepdims=True)
+            frame[sel, row] = np.stack([-t[:, 1], t[:, 0]], 1)
+    return _Observed(observations.uv_px[idx], image, point, np.sqrt(weight[idx]), frame)
+
+
+def _pairs_and_lone(
+    camera: Camera,
+    poses: tuple[Rigid3 | None, ...],
+    seen: _Observed,
+    design_corners_m: np.ndarray,
+    max_gap_px: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Give the pairs (P, 2) across narrow gaps and the lone observations (N,) bool.
+
+    A gap is narrow in an image if the design draws it narrower than ``max_gap_px`` there,
+    judged once per gap (from its -y side). A lone observation is at a narrow gap whose
+    other side was not observed in that image.
+    """
+    shape = design_corners_m.shape[:3]
+    r, c, k = np.unravel_index(seen.point, shape)
+    step = np.where(np.isin(k, (2, 3)), 1, -1)
+    has = (c + step >= 0) & (c + step < shape[1])
+    across = np.full(len(k), -1)
+    other_k = np.array([ACROSS[int(q)] for q in k], int).reshape(-1)
+    across[has] = np.ravel_multi_index((r[has], c[has] + step[has], other_k[has]), shape)
+    width = np.full(len(k), np.inf)
+    flat = design_corners_m.reshape(-1, 3)
+    for i in np.unique(seen.image[has]):
+        sel = np.flatnonzero(has & (seen.image == i))
+        here = camera.project_world(flat[seen.point[sel]], poses[i])
+        there = camera.project_world(flat[across[sel]], poses[i])
+        width[sel] = np.abs(np.einsum("ni,ni->n", seen.frame[sel, 1], there - here))
+    slot = {
+        (int(i), int(p)): j for j, (i, p) in enumerate(zip(seen.image, seen.point, strict=True))
+    }
+    partner = np.array(
+        [slot.get((int(i), int(a)), -1) for i, a in zip(seen.image, across, strict=True)]
+    )
+    lower = np.isin(k, (2, 3)) & (partner >= 0)
+    narrow = width < max_gap_px
+    narrow[partner[lower]] = narrow[lower]  # one verdict per gap
+    pairs = np.stack([np.flatnonzero(lower & narrow), partner[lower & narrow]], 1)
+    lone = narrow & has & (partner < 0)
+    return pairs.reshape(-1, 2), lone
+
+
+def _lengths(observed: np.ndarray, design_corners_m: np.ndarray) -> np.ndarray:
+    """Give ``(a, b, length_m)`` (L, 3) for each facet's two observed corners on one x side."""
+    shape = design_corners_m.shape[:3]
+    out = []
+    for rr, cc, kk in zip(*np.nonzero(observed.reshape(shape)), strict=True):
+        if kk in (0, 1) and observed.reshape(shape)[rr, cc, Y_PARTNER[kk]]:
+            a = np.ravel_multi_index((rr, cc, kk), shape)
+            b = np.ravel_multi_index((rr, cc, Y_PARTNER[kk]), shape)
+            length = np.linalg.norm(
+                design_corners_m[rr, cc, kk] - design_corners_m[rr, cc, Y_PARTNER[kk]]
+            )
+            out.append((a, b, length))
+    return np.array(out, float).reshape(-1, 3)
 
 
 @dataclass(frozen=True)
@@ -117,46 +215,37 @@ class _Rows:
     weight: np.ndarray  # (M,)
 
 
-def _rows(
-    uv: np.ndarray,
-    sqrt_w: np.ndarray,
-    frame: np.ndarray,
-    pairs: list[tuple[int, int]],
-    lone: np.ndarray,
-) -> _Rows:
+def _rows(seen: _Observed, pairs: np.ndarray, lone: np.ndarray) -> _Rows:
     """Give the rows: a pair by its centre across the gap and each across its x edge.
 
-    ``frame[j]`` holds the unit normals of observation j's x edge (row 0) and its y edge,
-    across the column gap (row 1); ``lone`` marks observations at a narrow gap without
-    their partner. The others count by both pixels, as in the adjustment.
+    A lone observation counts across its x edge only; the others by both pixels, as in the
+    adjustment.
     """
-    paired = np.zeros(len(uv), bool)
     obs, coef, target, weight = [], [], [], []
+
+    def add(j: int, direction: np.ndarray) -> None:
+        obs.append((j, -1))
+        coef.append((direction, (0.0, 0.0)))
+        target.append(direction @ seen.uv[j])
+        weight.append(seen.sqrt_w[j])
+
     for a, b in pairs:
-        paired[[a, b]] = True
-        n = frame[a, 1]
-        for j in (a, b):
-            obs.append((j, -1))
-            coef.append((frame[j, 0], (0.0, 0.0)))
-            target.append(frame[j, 0] @ uv[j])
-            weight.append(sqrt_w[j])
-        # The centre's variance is a quarter of the sum of the two.
-        w_centre = 2.0 / np.sqrt(1.0 / sqrt_w[a] ** 2 + 1.0 / sqrt_w[b] ** 2)
+        add(a, seen.frame[a, 0])
+        add(b, seen.frame[b, 0])
+        n = seen.frame[a, 1]
         obs.append((a, b))
         coef.append((0.5 * n, 0.5 * n))
-        target.append(0.5 * n @ (uv[a] + uv[b]))
-        weight.append(w_centre)
+        target.append(0.5 * n @ (seen.uv[a] + seen.uv[b]))
+        # The centre's variance is a quarter of the sum of the two.
+        weight.append(2.0 / np.sqrt(1.0 / seen.sqrt_w[a] ** 2 + 1.0 / seen.sqrt_w[b] ** 2))
+    full = np.ones(len(seen.uv), bool)
+    full[pairs.reshape(-1)] = False
+    full[lone] = False
     for j in np.flatnonzero(lone):
-        obs.append((j, -1))
-        coef.append((frame[j, 0], (0.0, 0.0)))
-        target.append(frame[j, 0] @ uv[j])
-        weight.append(sqrt_w[j])
-    for j in np.flatnonzero(~paired & ~lone):
+        add(j, seen.frame[j, 0])
+    for j in np.flatnonzero(full):
         for axis in np.eye(2):
-            obs.append((j, -1))
-            coef.append((axis, (0.0, 0.0)))
-            target.append(axis @ uv[j])
-            weight.append(sqrt_w[j])
+            add(j, axis)
     return _Rows(
         np.array(obs, int).reshape(-1, 2),
         np.array(coef, float).reshape(-1, 2, 2),
@@ -165,46 +254,39 @@ def _rows(
     )
 
 
+@dataclass(frozen=True)
 class _Chain:
     """One chain's least-squares problem with the cameras held.
 
-    Parameters
-    ----------
-    camera : Camera
-    poses : tuple of (Rigid3 or None)
-        ``cam_from_trough`` by image index.
-    obs_point : (N,) int ndarray
-        Position in the chain's points of each observation's corner.
-    obs_image : (N,) int ndarray
-    obs_sqrt_w : (N,) ndarray
-        Square root of each observation's weight.
-    rows : _Rows
-    lengths : (L, 3) ndarray
-        ``(a, b, length_m)``: positions in the chain's points held ``length_m`` apart.
-    length_weight : float
-        Weight of a length row, per metre.
+    ``obs_point`` maps each of its observations to its position among the chain's points;
+    ``lengths`` rows ``(a, b, length_m)`` hold two points that far apart, each row weighted
+    ``length_weight`` per metre.
     """
 
-    def __init__(
-        self, camera, poses, obs_point, obs_image, obs_sqrt_w, rows, lengths, length_weight
-    ):
-        self.camera, self.poses = camera, poses
-        self.obs_point, self.obs_image, self.obs_sqrt_w = obs_point, obs_image, obs_sqrt_w
-        self.rows, self.lengths, self.length_weight = rows, lengths, length_weight
+    camera: Camera
+    poses: tuple[Rigid3 | None, ...]
+    n_points: int
+    obs_point: np.ndarray  # (N,)
+    obs_image: np.ndarray  # (N,)
+    obs_sqrt_w: np.ndarray  # (N,)
+    rows: _Rows
+    lengths: np.ndarray  # (L, 3)
+    length_weight: float
 
     def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Give each observation's projection (N, 2) and its Jacobian (N, 2, 3)."""
+        """Give each observation's projection (N, 2) and its Jacobian by its point (N, 2, 3)."""
         uv = np.empty((len(self.obs_point), 2))
         jac = np.empty((len(self.obs_point), 2, 3))
         for i in np.unique(self.obs_image):
             sel = np.flatnonzero(self.obs_image == i)
-            pts = x[self.obs_point[sel]]
-            uv[sel] = self.camera.project_world(pts, self.poses[i])
-            jac[sel] = _point_jacobian(self.camera, self.poses[i], pts)
+            pose = self.poses[i]
+            cam = pose.apply(x[self.obs_point[sel]])
+            uv[sel] = self.camera.project(cam)
+            jac[sel] = self.camera.project_jacobian(cam) @ pose.rotation
         return uv, jac
 
     def linearise(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Give the weighted residual vector (M + L,) and its Jacobian (M + L, 3P)."""
+        """Give the weighted residuals (M + L,) and their Jacobian (M + L, 3P); x is (P, 3)."""
         uv, jac = self.project(x)
         rows = self.rows
         res = -rows.target.copy()
@@ -220,7 +302,7 @@ class _Chain:
         jac_rows *= rows.weight[:, None]
         a, b = self.lengths[:, 0].astype(int), self.lengths[:, 1].astype(int)
         d = x[a] - x[b]
-        dist = np.linalg.norm(d, axis=1)
+        dist = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
         jac_len = np.zeros((len(a), x.size))
         unit = self.length_weight * d / dist[:, None]
         for axis in range(3):
@@ -237,14 +319,13 @@ class _Chain:
         x = x0.copy()
         res, jac = self.linearise(x)
         cost = res @ res
+        if not np.isfinite(cost):
+            return None
         damping = 1e-6
         for _ in range(iterations):
             normal = jac.T @ jac
             scale = np.maximum(np.diag(normal), 1e-30)
-            try:
-                step = np.linalg.solve(normal + damping * np.diag(scale), -jac.T @ res)
-            except np.linalg.LinAlgError:
-                return None
+            step = np.linalg.solve(normal + damping * np.diag(scale), -jac.T @ res)
             trial = x + step.reshape(x.shape)
             res_t, jac_t = self.linearise(trial)
             cost_t = res_t @ res_t
@@ -257,62 +338,46 @@ class _Chain:
             else:
                 damping *= 10.0
         normal = jac.T @ jac
-        eig = np.linalg.eigvalsh(normal)
-        # A chain with no anchor slides its facets in turn, +y and -y, seen only through
-        # perspective: 1e-9 of the largest eigenvalue on et150-orbit; anchored ones, 7e-3.
-        if eig[0] <= 1e-6 * eig[-1]:
+        # Scaled to unit diagonal, the structural anchor test's numerical backstop.
+        d = 1.0 / np.sqrt(np.maximum(np.diag(normal), 1e-300))
+        eig = np.linalg.eigvalsh(normal * d[:, None] * d[None, :])
+        if eig[0] <= 1e-10 * eig[-1]:
             return None
         return x, normal
 
     def held_information(self, x: np.ndarray) -> np.ndarray:
-        """Give each point's information (P, 3, 3) from its own observations alone.
+        """Give each point's information (P, 3, 3) from its own observations, both pixels.
 
-        As the adjustment reads them (both pixels of each), with the cameras held: per unit
-        weight.
+        As the adjustment reads them, with the cameras held; per unit weight.
         """
         _, jac = self.project(x)
         weighted = jac * self.obs_sqrt_w[:, None, None]
-        info = np.zeros((int(self.obs_point.max()) + 1, 3, 3))
+        info = np.zeros((self.n_points, 3, 3))
         np.add.at(info, self.obs_point, np.einsum("nik,nil->nkl", weighted, weighted))
         return info
 
 
-def _chains(links: np.ndarray, n: int) -> np.ndarray:
-    """Give the chain label of each of ``n`` flat corners: corners joined by a pair or a length."""
-    graph = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
-    return labels
+def _camera_part(cov_adjusted: np.ndarray, info_held: np.ndarray, variance: float) -> np.ndarray:
+    """Give the part of a corner's adjusted covariance that its cameras' uncertainty adds.
 
-
-def _narrow(camera, poses, image, point, frame, design_corners_m, config):
-    """Give each observation's corner across its column gap, and whether the gap is narrow.
-
-    Returns flat indices (N,), -1 where the facet has no neighbour, and (N,) bool: the gap
-    narrower than ``max_gap_px`` in the observation's image, as the design draws it there.
+    The adjustment's covariance less the one its own observations give with the cameras held
+    (clamped to positive semi-definite). The chain holds the cameras, so this is added back;
+    nothing where either is unknown or the corner's own rays do not fix it.
     """
-    shape = design_corners_m.shape[:3]
-    r, c, k = np.unravel_index(point, shape)
-    step = np.where(np.isin(k, (2, 3)), 1, -1)
-    other = np.array([{3: 0, 2: 1, 0: 3, 1: 2}[int(q)] for q in k], int).reshape(-1)
-    has = (c + step >= 0) & (c + step < shape[1])
-    across = np.full(len(point), -1)
-    across[has] = np.ravel_multi_index((r[has], c[has] + step[has], other[has]), shape)
-    narrow = np.zeros(len(point), bool)
-    flat = design_corners_m.reshape(-1, 3)
-    for i in np.unique(image[has]):
-        sel = np.flatnonzero(has & (image == i))
-        here = camera.project_world(flat[point[sel]], poses[i])
-        there = camera.project_world(flat[across[sel]], poses[i])
-        width = np.abs(np.einsum("ni,ni->n", frame[sel, 1], there - here))
-        narrow[sel] = width < config.max_gap_px
-    return across, narrow
+    vals, vecs = np.linalg.eigh(info_held)
+    if not np.all(np.isfinite(cov_adjusted)) or vals[0] <= 1e-10 * max(vals[-1], 1e-300):
+        return np.zeros((3, 3))
+    held = variance * (vecs / vals) @ vecs.T
+    diff = cov_adjusted - held
+    vals, vecs = np.linalg.eigh(0.5 * (diff + diff.T))
+    return (vecs * np.maximum(vals, 0.0)) @ vecs.T
 
 
 def refine_gap_pairs(
     camera: Camera,
     cams_from_trough: tuple[Rigid3 | None, ...],
-    observations,
-    inlier: np.ndarray,
+    observations: Observations,
+    weight: np.ndarray,
     corners_m: np.ndarray,
     cov_m2: np.ndarray,
     design_corners_m: np.ndarray,
@@ -328,15 +393,16 @@ def refine_gap_pairs(
     cams_from_trough : tuple of (Rigid3 or None)
         Pose of each of ``observations.image_names`` in the trough frame (metres).
     observations : Observations
-    inlier : (N,) bool ndarray
-        Observations the adjustment kept.
+    weight : (N,) ndarray
+        Each observation's weight in the adjustment's last (plain least-squares) pass; 0 for
+        those it did not keep.
     corners_m, cov_m2 : (R, C, 4, 3) and (R, C, 4, 3, 3) ndarray
         Adjusted corners and their covariance, trough frame; NaN where missing.
     design_corners_m : (R, C, 4, 3) ndarray
         The design's corners (their y-edge lengths, and the gaps' directions in each image).
     variance_factor : float
-        The adjustment's variance of unit weight (px^2): scales the lengths' rows and the
-        covariance.
+        The adjustment's variance of unit weight (px^2), floored at (0.02 px)^2: scales the
+        lengths' rows and the covariance.
     config : GapPairConfig, optional
 
     Returns
@@ -346,138 +412,123 @@ def refine_gap_pairs(
     """
     config = config or GapPairConfig()
     shape = corners_m.shape[:3]
-    out = corners_m.copy()
-    out_cov = cov_m2.copy()
+    out, out_cov = corners_m.copy(), cov_m2.copy()
     refined = np.zeros(shape, bool)
-    empty = GapPairResult(out, out_cov, refined, 0, 0, 0)
-    valid = np.all(np.isfinite(corners_m), axis=-1)
+    nothing = GapPairResult(out, out_cov, refined, 0, 0, 0)
     if not config.enabled or not np.isfinite(variance_factor):
-        return empty
-
+        return nothing
+    valid = np.all(np.isfinite(corners_m), axis=-1).reshape(-1)
     flat = np.ravel_multi_index((observations.row, observations.col, observations.corner), shape)
     posed = np.array([p is not None for p in cams_from_trough])
-    use = inlier & posed[observations.image_index] & valid.reshape(-1)[flat]
-    idx = np.flatnonzero(use)
-    if len(idx) == 0:
-        return empty
-    uv = observations.uv_px[idx]
-    image = observations.image_index[idx]
-    sqrt_w = np.sqrt(np.maximum(np.clip(observations.confidence[idx], 0, 1), 0.05))
-    point = flat[idx]
-    r, c, k = np.unravel_index(point, shape)
-
-    # Each observation's two directions in the image: row 0 across its facet's x edge (the
-    # edge along the trough axis, beside a row gap or the rim), row 1 across its y edge (the
-    # column gap). The detector reads a narrow gap's width from its prior: a corner's y
-    # edge then moves across, and the corner slides along its x edge, so only its place
-    # across the x edge is free of it.
-    frame = np.empty((len(idx), 2, 2))
-    for i in np.unique(image):
-        sel = np.flatnonzero(image == i)
-        pose = cams_from_trough[i]
-        here = camera.project_world(design_corners_m[r[sel], c[sel], k[sel]], pose)
-        for row, partner in enumerate((_Y_PARTNER, _X_PARTNER)):
-            ends = [partner[q] for q in k[sel]]
-            there = camera.project_world(design_corners_m[r[sel], c[sel], ends], pose)
-            t = (there - here) / np.linalg.norm(there - here, axis=1, keepdims=True)
-            frame[sel, row] = np.stack([-t[:, 1], t[:, 0]], 1)
-
-    # Pairs: the two observations across a narrow gap in one image. An observation at a
-    # narrow gap whose partner was not found there ("lone") counts across its x edge only:
-    # its place across the gap is the gap's centre less the design's half width.
-    across, narrow = _narrow(
-        camera, cams_from_trough, image, point, frame, design_corners_m, config
+    use = (
+        (np.nan_to_num(weight) > 0)
+        & posed[observations.image_index]
+        & valid[flat]
+        & np.all(np.isfinite(observations.uv_px), axis=1)
     )
-    slot = {(int(i), int(p)): j for j, (i, p) in enumerate(zip(image, point, strict=True))}
-    pairs = [
-        (j, slot[key])
-        for j in np.flatnonzero(narrow & np.isin(k, (2, 3)))
-        if (key := (int(image[j]), int(across[j]))) in slot
-    ]
-    if not pairs:
-        return empty
-    lone = narrow.copy()
-    lone[np.array(pairs).reshape(-1)] = False
-
-    # Lengths: each facet's two corners on one x side (a straight edge along y).
-    lengths = []
-    for rr, cc, kk in zip(*np.nonzero(valid), strict=True):
-        if kk in (0, 1) and valid[rr, cc, _Y_PARTNER[kk]]:
-            a = np.ravel_multi_index((rr, cc, kk), shape)
-            b = np.ravel_multi_index((rr, cc, _Y_PARTNER[kk]), shape)
-            length = np.linalg.norm(
-                design_corners_m[rr, cc, kk] - design_corners_m[rr, cc, _Y_PARTNER[kk]]
-            )
-            lengths.append((a, b, length))
-    lengths = np.array(lengths, float).reshape(-1, 3)
-    links = np.concatenate(
-        [np.array([(point[a], point[b]) for a, b in pairs]), lengths[:, :2].astype(int)]
+    if not use.any():
+        return nothing
+    seen = _observed(camera, cams_from_trough, observations, use, weight, design_corners_m)
+    pairs, lone = _pairs_and_lone(
+        camera, cams_from_trough, seen, design_corners_m, config.max_gap_px
     )
-    labels = _chains(links, valid.size)
-    length_weight = np.sqrt(variance_factor) / (1e-3 * config.length_sigma_mm)
-    points_flat = corners_m.reshape(-1, 3)
-    cov_flat = out_cov.reshape(-1, 3, 3)
-    chains = singular = 0
-    for label in np.unique(labels[[point[a] for a, _ in pairs]]):
-        members = np.flatnonzero((labels == label) & valid.reshape(-1))
-        where = {int(p): q for q, p in enumerate(members)}
-        in_chain = np.isin(point, members)
-        j_sel = np.flatnonzero(in_chain)
-        renumber = {int(j): q for q, j in enumerate(j_sel)}
-        chain_pairs = [(renumber[a], renumber[b]) for a, b in pairs if a in renumber]
-        rows = _rows(uv[j_sel], sqrt_w[j_sel], frame[j_sel], chain_pairs, lone[j_sel])
-        chain_lengths = np.array(
-            [(where[int(a)], where[int(b)], ln) for a, b, ln in lengths if int(a) in where],
-            float,
-        ).reshape(-1, 3)
-        problem = _Chain(
+    if len(pairs) == 0:
+        return nothing
+    observed = np.zeros(valid.size, bool)
+    observed[seen.point] = True
+    lengths = _lengths(observed, design_corners_m)
+    links = np.concatenate([seen.point[pairs], lengths[:, :2].astype(int)])
+    graph = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(valid.size,) * 2)
+    labels = connected_components(graph, directed=False)[1]
+    variance = max(variance_factor, _VARIANCE_FLOOR_PX2)
+    length_weight = np.sqrt(variance) / (1e-3 * config.length_sigma_mm)
+    chains = unanchored = 0
+    for label in np.unique(labels[seen.point[pairs[:, 0]]]):
+        members = np.flatnonzero((labels == label) & observed)
+        solved = _solve_chain(
             camera,
             cams_from_trough,
-            np.array([where[int(p)] for p in point[j_sel]]),
-            image[j_sel],
-            sqrt_w[j_sel],
-            rows,
-            chain_lengths,
+            seen,
+            pairs,
+            lone,
+            lengths,
+            members,
+            corners_m,
             length_weight,
+            config,
         )
-        solved = problem.solve(points_flat[members], config.iterations)
         if solved is None:
-            singular += 1
+            unanchored += 1
             continue
-        x, normal = solved
+        x, cov, info = solved
         chains += 1
-        cov = variance_factor * np.linalg.inv(normal)
-        info = problem.held_information(x)
-        for q, p in enumerate(members):
-            block = cov[3 * q : 3 * q + 3, 3 * q : 3 * q + 3]
-            cov_flat[p] = block + _camera_part(
-                cov_m2.reshape(-1, 3, 3)[p], info[q], variance_factor
-            )
         out.reshape(-1, 3)[members] = x
         refined.reshape(-1)[members] = True
-    if singular:
-        log.warning("gaps: %d chains had no anchor and were left as adjusted", singular)
+        for q, p in enumerate(members):
+            block = variance * cov[3 * q : 3 * q + 3, 3 * q : 3 * q + 3]
+            out_cov.reshape(-1, 3, 3)[p] = block + _camera_part(
+                cov_m2.reshape(-1, 3, 3)[p], info[q], variance
+            )
+    if unanchored:
+        log.warning("gaps: %d chains had no anchor and were left as adjusted", unanchored)
     log.info(
         "gaps: %d corners in %d chains solved again from %d pairs read by their centre",
         int(refined.sum()),
         chains,
         len(pairs),
     )
-    return GapPairResult(out, out_cov, refined, len(pairs), chains, singular)
+    return GapPairResult(out, out_cov, refined, len(pairs), chains, unanchored)
 
 
-def _camera_part(cov_adjusted: np.ndarray, info_held: np.ndarray, variance: float) -> np.ndarray:
-    """Give the part of a corner's adjusted covariance that its cameras' uncertainty adds.
+def _solve_chain(
+    camera: Camera,
+    poses: tuple[Rigid3 | None, ...],
+    seen: _Observed,
+    pairs: np.ndarray,
+    lone: np.ndarray,
+    lengths: np.ndarray,
+    members: np.ndarray,
+    corners_m: np.ndarray,
+    length_weight: float,
+    config: GapPairConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Give one chain's points, covariance and held information; None without an anchor.
 
-    The adjustment's covariance less the one its own observations give with the cameras held
-    (clamped to positive semi-definite). The chain holds the cameras, so this is added back.
+    Returns the points (P, 3), their covariance per unit weight (3P, 3P) and each one's
+    information from its own observations with the cameras held (P, 3, 3).
     """
-    if not np.all(np.isfinite(cov_adjusted)):
-        return np.zeros((3, 3))
-    try:
-        held = variance * np.linalg.inv(info_held)
-    except np.linalg.LinAlgError:
-        return np.zeros((3, 3))
-    diff = cov_adjusted - held
-    vals, vecs = np.linalg.eigh(0.5 * (diff + diff.T))
-    return (vecs * np.maximum(vals, 0.0)) @ vecs.T
+    where = np.full(corners_m[..., 0].size, -1)
+    where[members] = np.arange(len(members))
+    j_sel = np.flatnonzero(where[seen.point] >= 0)
+    renumber = np.full(len(seen.point), -1)
+    renumber[j_sel] = np.arange(len(j_sel))
+    chain_pairs = renumber[pairs[np.isin(pairs[:, 0], j_sel)]]
+    chain_lone = lone[j_sel]
+    if len(j_sel) - 2 * len(chain_pairs) - chain_lone.sum() <= 0:
+        return None  # every observation paired or lone: the facets can slide in turn
+    chain_seen = _Observed(
+        seen.uv[j_sel],
+        seen.image[j_sel],
+        where[seen.point[j_sel]],
+        seen.sqrt_w[j_sel],
+        seen.frame[j_sel],
+    )
+    in_chain = np.isin(lengths[:, 0].astype(int), members)
+    chain_lengths = lengths[in_chain].copy()
+    chain_lengths[:, :2] = where[chain_lengths[:, :2].astype(int)]
+    problem = _Chain(
+        camera,
+        poses,
+        len(members),
+        chain_seen.point,
+        chain_seen.image,
+        chain_seen.sqrt_w,
+        _rows(chain_seen, chain_pairs, chain_lone),
+        chain_lengths,
+        length_weight,
+    )
+    solved = problem.solve(corners_m.reshape(-1, 3)[members], config.iterations)
+    if solved is None:
+        return None
+    x, normal = solved
+    return x, np.linalg.inv(normal), problem.held_information(x)

@@ -142,11 +142,14 @@ def reconstruct_from_observations(
     inlier = np.zeros(len(observations), bool)
     residuals[tracks.observation_index] = result.residuals_px
     inlier[tracks.observation_index] = result.inlier
+    # The adjustment's weights of its last pass (plain least squares), 0 where not kept.
+    weight = np.zeros(len(observations))
+    weight[tracks.observation_index] = np.where(result.inlier, tracks.weight, 0.0)
     gaps = refine_gap_pairs(
         result.camera,
         poses_trough,
         observations,
-        inlier,
+        weight,
         corners,
         corner_cov,
         design.corners_m(),
@@ -169,7 +172,7 @@ def reconstruct_from_observations(
             "pairs": gaps.pairs,
             "corners_solved_again": int(gaps.refined.sum()),
             "chains": gaps.chains,
-            "chains_without_anchor": gaps.chains_singular,
+            "chains_without_anchor": gaps.chains_unanchored,
         },
     }
     if config.colmap_check:

@@ -36,7 +36,9 @@ class Reconstruction:
     observations : Observations
         The observations the adjustment was given.
     residuals_px : (N, 2) ndarray
-        Reprojection residual of each observation (NaN for rejected ones).
+        Reprojection residual of each observation in the adjustment (NaN for rejected ones);
+        the corners recon.gap_pairs solves again have moved since, by the widths the
+        detector could not read.
     inlier : (N,) bool ndarray
     reprojection_rms_px : float
     stats : dict

@@ -10,6 +10,7 @@ from dataclasses import replace
 import numpy as np
 
 from detect.observations import Observations
+from recon.gap_pairs import ACROSS, X_PARTNER, Y_PARTNER
 
 
 def truth_observations(
@@ -67,6 +68,7 @@ def with_design_gap_widths(
     cams_from_world: list,
     gain: float = 0.0,
     max_gap_px: float = 3.0,
+    edges_m: np.ndarray | None = None,
 ) -> Observations:
     """Give observations whose narrow column gaps have the detector's widths under blur.
 
@@ -86,6 +88,9 @@ def with_design_gap_widths(
     gain : float
         0: widths all from the design (et150-hard); 1: unchanged.
     max_gap_px : float
+    edges_m : (R, C, 4, 3) ndarray, optional
+        The corners whose edges the corners slide along: the true (canted) ones; the
+        design's if not given.
     """
     key = {
         (int(i), int(r), int(c), int(k)): j
@@ -100,29 +105,27 @@ def with_design_gap_widths(
         )
     }
     corners = design.corners_m()
+    edges = corners if edges_m is None else edges_m
     uv = observations.uv_px.copy()
     for (i, r, c, k), a in key.items():
-        b = key.get((i, r, c + 1, {3: 0, 2: 1}.get(k, -1)))
+        if k not in (2, 3):
+            continue
+        b = key.get((i, r, c + 1, ACROSS[k]))
         if b is None:
             continue
-        # this corner, the one across, its x partner (y edge) and its y partner (x edge)
-        here, there, x_end, y_end = camera.project_world(
-            np.stack(
-                [
-                    corners[r, c, k],
-                    corners[r, c + 1, 3 - k],
-                    corners[r, c, 5 - k],
-                    corners[r, c, 3 - k],
-                ]
-            ),
+        here, there, x_end = camera.project_world(
+            np.stack([corners[r, c, k], corners[r, c + 1, ACROSS[k]], corners[r, c, X_PARTNER[k]]]),
             cams_from_world[i],
         )
-        along = (x_end - here) / np.linalg.norm(x_end - here)
+        true_here, y_end = camera.project_world(
+            np.stack([edges[r, c, k], edges[r, c, Y_PARTNER[k]]]), cams_from_world[i]
+        )
+        along = (x_end - here) / np.linalg.norm(x_end - here)  # the y edge
         across = np.array([-along[1], along[0]])
         design_width = across @ (there - here)
         if abs(design_width) >= max_gap_px:
             continue
-        slide = (y_end - here) / np.linalg.norm(y_end - here)
+        slide = (y_end - true_here) / np.linalg.norm(y_end - true_here)  # along the x edge
         change = (1.0 - gain) * (across @ (uv[b] - uv[a]) - design_width) / 2.0
         uv[a] += slide * change / (across @ slide)
         uv[b] -= slide * change / (across @ slide)

@@ -31,6 +31,20 @@ def test_project_agrees_with_opencv():
     assert np.max(np.abs(ours - theirs.reshape(-1, 2))) < 1e-9
 
 
+def test_project_jacobian_against_central_differences():
+    rng = np.random.default_rng(4)
+    points_cam = _points(rng, 200)
+    points_cam = points_cam[DRONE.in_field_of_view(points_cam)]
+    jac = DRONE.project_jacobian(points_cam)
+    step = 1e-6
+    for axis in range(3):
+        d = np.zeros(3)
+        d[axis] = step
+        numeric = (DRONE.project(points_cam + d) - DRONE.project(points_cam - d)) / (2 * step)
+        assert np.max(np.abs(jac[:, :, axis] - numeric)) < 1e-4  # px/m, of about 400
+    assert np.max(np.abs(jac)) > 100.0
+
+
 def test_unproject_inverts_project():
     rng = np.random.default_rng(2)
     points_cam = _points(rng)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from detect.observations import Observations
-from recon.pipeline import ReconstructionError, reconstruct_from_observations
+from recon.gap_pairs import GapPairConfig
+from recon.pipeline import PipelineConfig, ReconstructionError, reconstruct_from_observations
 from recon.transforms import umeyama
 from scenes.config import load_scene
 from scenes.observe import truth_observations
@@ -33,10 +34,18 @@ def test_noise_free_is_exact_up_to_the_frame(orbit):
     scene, truth = orbit
     obs = truth_observations(truth)
     priors = dict(zip(scene.image_names, scene.prior_cam_from_world, strict=True))
-    rec = reconstruct_from_observations(obs, scene.camera, scene.design, priors)
-    errors, ok = _errors_mm(scene, rec)
+    # The adjustment alone is exact; the narrow gaps' chains hold the design's lengths in
+    # the fitted frame, whose scale is the design fit's (about 1e-5 off here): microns.
+    adjusted = PipelineConfig(gaps=GapPairConfig(enabled=False))
+    errors, ok = _errors_mm(
+        scene, reconstruct_from_observations(obs, scene.camera, scene.design, priors, adjusted)
+    )
     assert ok.sum() == 112  # every corner of the module is seen by at least two views
     assert errors.max() < 1e-3  # 1e-6 m
+    rec = reconstruct_from_observations(obs, scene.camera, scene.design, priors)
+    errors, ok = _errors_mm(scene, rec)
+    assert ok.sum() == 112 and rec.stats["gaps"]["chains"] == 8
+    assert errors.max() < 0.02
     assert rec.reprojection_rms_px < 1e-6
     assert rec.stats["colmap_check"]["corner_rms_difference_mm"] < 0.1
     assert not rec.skipped_images
@@ -86,5 +95,5 @@ def test_ids_outside_the_design_are_ignored(orbit):
     )
     rec = reconstruct_from_observations(bad, scene.camera, scene.design)
     errors, ok = _errors_mm(scene, rec)
-    assert ok.sum() == 112 and errors.max() < 1e-3
+    assert ok.sum() == 112 and errors.max() < 0.02  # the chains' microns (test above)
     assert len(rec.observations) == len(obs) - 5
