@@ -440,34 +440,40 @@ def refine_gap_pairs(
     links = np.concatenate([seen.point[pairs], lengths[:, :2].astype(int)])
     graph = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(valid.size,) * 2)
     labels = connected_components(graph, directed=False)[1]
+    # The adjustment's variance factor carries the widths' misfit, which the chains leave
+    # out: they are solved twice, the second time with the lengths weighted by their own
+    # (pooled) variance factor, which also scales their covariance.
     variance = max(variance_factor, _VARIANCE_FLOOR_PX2)
-    length_weight = np.sqrt(variance) / (1e-3 * config.length_sigma_mm)
-    chains = unanchored = 0
-    for label in np.unique(labels[seen.point[pairs[:, 0]]]):
-        members = np.flatnonzero((labels == label) & observed)
-        solved = _solve_chain(
-            camera,
-            cams_from_trough,
-            seen,
-            pairs,
-            lone,
-            lengths,
-            members,
-            corners_m,
-            length_weight,
-            config,
-        )
-        if solved is None:
-            unanchored += 1
+    chain_members = [
+        np.flatnonzero((labels == label) & observed)
+        for label in np.unique(labels[seen.point[pairs[:, 0]]])
+    ]
+    for _ in range(2):
+        length_weight = np.sqrt(variance) / (1e-3 * config.length_sigma_mm)
+        solved = [
+            _solve_chain(
+                camera, cams_from_trough, seen, pairs, lone, lengths, members, corners_m,
+                length_weight, config,
+            )
+            for members in chain_members
+        ]  # fmt: skip
+        done = [s for s in solved if s is not None]
+        dof = sum(s[4] for s in done)
+        if dof <= 0:
+            break
+        variance = max(sum(s[3] for s in done) / dof, _VARIANCE_FLOOR_PX2)
+    chains = len(done)
+    unanchored = len(solved) - chains
+    for members, chain in zip(chain_members, solved, strict=True):
+        if chain is None:
             continue
-        x, cov, info = solved
-        chains += 1
+        x, cov, info = chain[:3]
         out.reshape(-1, 3)[members] = x
         refined.reshape(-1)[members] = True
         for q, p in enumerate(members):
             block = variance * cov[3 * q : 3 * q + 3, 3 * q : 3 * q + 3]
             out_cov.reshape(-1, 3, 3)[p] = block + _camera_part(
-                cov_m2.reshape(-1, 3, 3)[p], info[q], variance
+                cov_m2.reshape(-1, 3, 3)[p], info[q], variance_factor
             )
     if unanchored:
         log.warning("gaps: %d chains had no anchor and were left as adjusted", unanchored)
@@ -494,8 +500,9 @@ def _solve_chain(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Give one chain's points, covariance and held information; None without an anchor.
 
-    Returns the points (P, 3), their covariance per unit weight (3P, 3P) and each one's
-    information from its own observations with the cameras held (P, 3, 3).
+    Returns the points (P, 3), their covariance per unit weight (3P, 3P), each one's
+    information from its own observations with the cameras held (P, 3, 3), and the
+    chain's weighted sum of squared residuals and its degrees of freedom.
     """
     where = np.full(corners_m[..., 0].size, -1)
     where[members] = np.arange(len(members))
@@ -531,4 +538,6 @@ def _solve_chain(
     if solved is None:
         return None
     x, normal = solved
-    return x, np.linalg.inv(normal), problem.held_information(x)
+    res, _ = problem.linearise(x)
+    dof = len(res) - x.size
+    return x, np.linalg.inv(normal), problem.held_information(x), float(res @ res), dof
