@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -127,6 +128,15 @@ def test_html_is_standalone_and_shows_pixel_errors_with_truth(analysed) -> None:
     corners = [{"row": 0, "col": 1, "corner": 1, "u": 30, "v": 43, "visible": True}]
     page = report_html(rec, analysis, {"images": [{"image": "a.jpg", "corners": corners}]})
     assert "1 observations with a reference" in page
+
+
+def test_html_says_what_the_narrow_gaps_did(analysed) -> None:
+    rec, analysis = analysed
+    assert "none (no column gap" in report_html(rec, analysis)
+    gaps = {"pairs": 729, "corners_solved_again": 112, "chains": 8, "chains_without_anchor": 2}
+    page = report_html(dataclasses.replace(rec, stats={**rec.stats, "gaps": gaps}), analysis)
+    assert "112 corners in 8 chains, from 729 pairs" in page
+    assert "2 chains without an anchor" in page
 
 
 def test_write_outputs_writes_every_file_and_no_temporaries(analysed, tmp_path: Path) -> None:

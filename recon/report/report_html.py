@@ -110,6 +110,7 @@ def report_html(
             f"{reconstruction.n_corners_reconstructed} of {4 * design.n_facets}",
         ],
         ["reprojection RMS (px)", _num(reconstruction.reprojection_rms_px, "{:.3f}")],
+        ["narrow gaps read by their centre", _gaps_line(reconstruction.stats.get("gaps"))],
         ["canting RMS, |x, y| (mrad)", _num(m.canting_rms_mrad)],
         ["SDx from chord slopes (mrad)", _num(m.sdx_chord_mrad)],
         [
@@ -179,6 +180,19 @@ def report_html(
         "</body></html>",
     ]
     return "\n".join(parts) + "\n"
+
+
+def _gaps_line(gaps: dict | None) -> str:
+    """Say how many corners recon.gap_pairs solved again, from the adjustment's statistics."""
+    if not gaps or not gaps.get("pairs"):
+        return "none (no column gap narrower than the limit)"
+    line = (
+        f"{gaps['corners_solved_again']} corners in {gaps['chains']} chains, "
+        f"from {gaps['pairs']} pairs of observations"
+    )
+    if gaps.get("chains_without_anchor"):
+        line += f"; {gaps['chains_without_anchor']} chains without an anchor left as adjusted"
+    return line
 
 
 def _used(reconstruction: Reconstruction) -> int:
