@@ -3,12 +3,12 @@
 Renders (once) a subset of views per preset into out/bench_detect/<preset>/ and scores
 detection on them: ``detect_px_median``/``p95`` on visible corners, ``detect_recall`` (visible
 corners found with the right id), ``detect_wrong_ids`` (reported more than 3 px from their
-own id's truth), ``detect_time_ratio`` (detection per image over cv2.imread to grey) and
-``detect_offset_gain``: how much of a corner's true offset from the design (its facet's
-canting and offset, as the image shows it: truth less the final pose's reprojection) the
-measured offset carries, the least-squares slope of measured on true offsets (1: none
-lost; below 1, the detector pulls corners towards the design and the survey
-underestimates canting).
+own id's truth), ``detect_time_ratio`` (detection per image over cv2.imread to grey;
+``detect_time_s`` the seconds) and ``detect_offset_gain``: how much of a corner's true
+offset from the design (its facet's canting and offset, as the image shows it: truth less
+the final pose's reprojection) the measured offset carries, the least-squares slope of
+measured on true offsets (1: none lost; below 1, the detector pulls corners towards the
+design and the survey underestimates canting).
 
 ``detect_cross_check``: the Hough lattice's verdict on each view's measured pose
 (recon.cross_check: the same ids, the same grid by a convention it states, ids that
@@ -55,7 +55,7 @@ def _bench_preset(name: str) -> dict:
     config, folder = load_scene(name)
     scene = build_scene(config, folder)
     views = VIEWS.get(name, (0,))
-    errs, found, visible, wrong, ratios, skipped = [], 0, 0, 0, [], []
+    errs, found, visible, wrong, ratios, seconds, skipped = [], 0, 0, 0, [], [], []
     offsets_true, offsets_measured = [], []
     verdicts: dict[str, int] = {}
     check_ratios = []
@@ -69,7 +69,8 @@ def _bench_preset(name: str) -> dict:
         result = detect_image(
             path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[i]
         )
-        ratios.append((time.perf_counter() - t0) / t_read)
+        seconds.append(time.perf_counter() - t0)
+        ratios.append(seconds[-1] / t_read)
         if result.skipped:
             skipped.append(f"{path.name}: {result.skipped}")
         else:
@@ -111,6 +112,7 @@ def _bench_preset(name: str) -> dict:
         "recall": found / max(visible, 1),
         "wrong": wrong,
         "ratio": float(np.median(ratios)),
+        "seconds": round(float(np.median(seconds)), 3),
         "skipped": skipped,
     }
 
@@ -129,7 +131,8 @@ def run() -> dict:
     cv2.setNumThreads(1)
     out: dict[str, dict] = {
         k: {} for k in ("detect_px_median", "detect_px_p95", "detect_recall", "detect_wrong_ids",
-                        "detect_time_ratio", "detect_skipped_images", "detect_offset_gain",
+                        "detect_time_ratio", "detect_time_s", "detect_skipped_images",
+                        "detect_offset_gain",
                         "detect_cross_check")
     }  # fmt: skip
     for name in preset_names():
@@ -139,6 +142,7 @@ def run() -> dict:
         out["detect_recall"][name] = r["recall"]
         out["detect_wrong_ids"][name] = r["wrong"]
         out["detect_time_ratio"][name] = r["ratio"]
+        out["detect_time_s"][name] = r["seconds"]  # median per image, for reading the ratio
         out["detect_skipped_images"][name] = r["skipped"]
         out["detect_offset_gain"][name] = r["gain"]
         out["detect_cross_check"][name] = r["cross_check"]
