@@ -130,73 +130,118 @@ def _project_cam(camera: Camera, points_cam: np.ndarray, reach: float = 1.0) -> 
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
-    """Give the (3, 3) matrix of the cross product with ``v`` (3,)."""
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    """Give the (B, 3, 3) matrices of the cross products with vectors ``v`` (B, 3)."""
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return out
 
 
 def _rotation(rotvec: np.ndarray) -> np.ndarray:
-    """Give the (3, 3) rotation of a rotation vector (rad), by Rodrigues' formula (a
-    tenth of scipy's cost, asked for at every residual evaluation)."""
-    theta = float(np.linalg.norm(rotvec))
+    """Give the (B, 3, 3) rotations of rotation vectors (B, 3) (rad), by Rodrigues' formula
+    (a tenth of scipy's cost, asked for at every residual evaluation)."""
+    theta = np.linalg.norm(rotvec, axis=1)[:, None, None]
     k = _skew(rotvec)
-    if theta < 1e-8:
-        return np.eye(3) + k
-    return np.eye(3) + np.sin(theta) / theta * k + (1.0 - np.cos(theta)) / theta**2 * (k @ k)
+    small = theta < 1e-8
+    t = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0, np.sin(t) / t)
+    b = np.where(small, 0.0, (1.0 - np.cos(t)) / t**2)
+    return np.eye(3) + a * k + b * (k @ k)
 
 
 def _left_jacobian(rotvec: np.ndarray) -> np.ndarray:
-    """Give SO(3)'s left Jacobian (3, 3): exp(w + d) = exp(J d) exp(w) to first order."""
-    theta = float(np.linalg.norm(rotvec))
+    """Give SO(3)'s left Jacobians (B, 3, 3) of rotation vectors (B, 3): exp(w + d) =
+    exp(J d) exp(w) to first order."""
+    theta = np.linalg.norm(rotvec, axis=1)[:, None, None]
     k = _skew(rotvec)
-    if theta < 1e-6:
-        return np.eye(3) + 0.5 * k
-    return (
-        np.eye(3)
-        + (1.0 - np.cos(theta)) / theta**2 * k
-        + (theta - np.sin(theta)) / theta**3 * (k @ k)
-    )
+    small = theta < 1e-6
+    t = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5, (1.0 - np.cos(t)) / t**2)
+    b = np.where(small, 0.0, (t - np.sin(t)) / t**3)
+    return np.eye(3) + a * k + b * (k @ k)
+
+
+@dataclass(frozen=True)
+class _Batch:
+    """Several fits' model points in their cameras' frames, padded to one length.
+
+    Attributes
+    ----------
+    points_cam : (B, M, 3) ndarray
+        Each fit's points in the frame of its starting pose.
+    along : (B, M) bool ndarray
+        As _Model's.
+    valid : (B, M) bool ndarray
+        False on the padding (which costs nothing and moves nothing).
+    """
+
+    points_cam: np.ndarray
+    along: np.ndarray
+    valid: np.ndarray
+
+    @classmethod
+    def of(cls, poses: list[Rigid3], models: list[_Model]) -> _Batch:
+        """Give the batch of ``models`` seen from ``poses`` (one each)."""
+        length = max(len(m.points_m) for m in models)
+        points = np.zeros((len(models), length, 3))
+        along = np.zeros((len(models), length), bool)
+        valid = np.zeros((len(models), length), bool)
+        for b, (pose, model) in enumerate(zip(poses, models, strict=True)):
+            n = len(model.points_m)
+            points[b, :n] = pose.apply(model.points_m)
+            along[b, :n] = model.along
+            valid[b, :n] = True
+        # The padding sits in front of every camera; valid masks it out of the fit.
+        points[~valid] = (0.0, 0.0, 1.0)
+        return cls(points, along, valid)
+
+    def rows(self, which: np.ndarray) -> _Batch:
+        """Give the batch of the fits ``which`` (K,) only."""
+        return _Batch(self.points_cam[which], self.along[which], self.valid[which])
 
 
 def _residual_jacobian(
-    camera: Camera, points_cam: np.ndarray, along: np.ndarray, dmap: _DistanceMap,
-    cap_px: float, x: np.ndarray,
+    camera: Camera, batch: _Batch, dmap: _DistanceMap, cap_px: float, x: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """Give the capped distances (N,) of camera-frame model points (N, 3) moved by the
-    update ``x`` (rotation vector, rad; translation, m; applied in the camera frame), and
-    their derivatives with respect to ``x``, shape (N, 6); ``along`` (N,) as _Model's.
+    """Give the capped distances (B, M) of the batch's points moved by the updates ``x``
+    (B, 6: rotation vector, rad; translation, m; applied in the camera frame), and their
+    derivatives with respect to ``x``, shape (B, M, 6); zero on the padding.
 
-    Written out rather than through Camera.project: it runs a few hundred times per
-    image on a few hundred points, where numpy's per-call overhead is most of the cost.
+    Written out rather than through Camera.project, and for all fits at once: it runs a
+    few hundred times per image on a few hundred points, where numpy's per-call overhead
+    is most of the cost.
     """
-    turned = points_cam @ _rotation(x[:3]).T
-    moved = turned + x[3:]
-    z = moved[:, 2]
+    turned = batch.points_cam @ _rotation(x[:, :3]).transpose(0, 2, 1)
+    moved = turned + x[:, None, 3:]
+    z = moved[..., 2]
     front = z > 1e-9
     z = np.where(front, z, 1.0)
-    xy = moved[:, :2] / z[:, None]
+    xy = moved[..., :2] / z[..., None]
     # Points out of the lens model's reach are out of the picture (see _project).
-    unseen = ~(front & (np.hypot(xy[:, 0], xy[:, 1]) <= _radius_limit(camera, 1.0)))
-    uv, lens = _distort_with_slopes(camera, xy)
-    uv[unseen] = -1e6
-    sampled = dmap.sample(uv, along, cap_px)
+    seen = front & (np.hypot(xy[..., 0], xy[..., 1]) <= _radius_limit(camera, 1.0))
+    unseen = ~(seen & batch.valid)
+    uv, lens = _distort_with_slopes(camera, xy.reshape(-1, 2))
+    uv[unseen.reshape(-1)] = -1e6
+    sampled = dmap.sample(uv, batch.along.reshape(-1), cap_px).reshape(*z.shape, 3)
     # Chain rule: map slope (px/px) . lens (px per normalised unit) . perspective division
     # (per m) gives the slope against the point; a rotation d moves a point p by
     # -[p]x J d, so its row is (p x g) J.
-    g0, g1 = sampled[:, 1] * camera.fx, sampled[:, 2] * camera.fy
-    gx = g0 * lens[0] + g1 * lens[1]
-    gy = g0 * lens[1] + g1 * lens[2]
-    jac = np.empty((len(moved), 6))
-    jac[:, 3] = gx / z
-    jac[:, 4] = gy / z
-    jac[:, 5] = -(gx * xy[:, 0] + gy * xy[:, 1]) / z
+    g0, g1 = sampled[..., 1] * camera.fx, sampled[..., 2] * camera.fy
+    dxx, dxy, dyy = (s.reshape(z.shape) for s in lens)
+    gx = g0 * dxx + g1 * dxy
+    gy = g0 * dxy + g1 * dyy
+    jac = np.empty((*z.shape, 6))
+    jac[..., 3] = gx / z
+    jac[..., 4] = gy / z
+    jac[..., 5] = -(gx * xy[..., 0] + gy * xy[..., 1]) / z
     jac[unseen, 3:] = 0.0
-    p, grad = turned, jac[:, 3:]
-    cross = np.empty((len(moved), 3))
-    cross[:, 0] = p[:, 1] * grad[:, 2] - p[:, 2] * grad[:, 1]
-    cross[:, 1] = p[:, 2] * grad[:, 0] - p[:, 0] * grad[:, 2]
-    cross[:, 2] = p[:, 0] * grad[:, 1] - p[:, 1] * grad[:, 0]
-    jac[:, :3] = cross @ _left_jacobian(x[:3])
-    return sampled[:, 0], jac
+    p, grad = turned, jac[..., 3:]
+    cross = np.empty((*z.shape, 3))
+    cross[..., 0] = p[..., 1] * grad[..., 2] - p[..., 2] * grad[..., 1]
+    cross[..., 1] = p[..., 2] * grad[..., 0] - p[..., 0] * grad[..., 2]
+    cross[..., 2] = p[..., 0] * grad[..., 1] - p[..., 1] * grad[..., 0]
+    jac[..., :3] = cross @ _left_jacobian(x[:, :3])
+    return np.where(batch.valid, sampled[..., 0], 0.0), jac
 
 
 def _distort_with_slopes(camera: Camera, xy: np.ndarray) -> tuple[np.ndarray, tuple]:
@@ -222,45 +267,52 @@ def _distort_with_slopes(camera: Camera, xy: np.ndarray) -> tuple[np.ndarray, tu
 
 
 def _levenberg_marquardt(
-    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], scale: float,
-    iterations: int,
+    evaluate: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]], size: int,
+    scale: float, iterations: int,
 ) -> np.ndarray:  # fmt: skip
-    """Give the update (6,) that minimises the soft-L1 cost of ``evaluate``'s residuals.
+    """Give the updates (B, 6) that minimise the soft-L1 costs of ``size`` (B) fits at once.
 
-    ``evaluate(x)`` gives the residuals (N,) and their Jacobian (N, 6); ``scale`` is where
-    the loss turns from quadratic to linear (px). Each iteration reweights the normal
-    equations by the loss (iteratively reweighted least squares) and damps them on their
-    diagonal, so the units of rotation and translation need no scaling. scipy's
-    least_squares does the same at several times the overhead per step, for the few
-    hundred points here.
+    ``evaluate(x, rows)`` gives the residuals (K, M) of the fits ``rows`` (K,) at updates
+    ``x`` (K, 6) and their Jacobians (K, M, 6); ``scale`` is where the loss turns from
+    quadratic to linear (px). Each iteration reweights the normal equations by the loss
+    (iteratively reweighted least squares) and damps them on their diagonal, so the units
+    of rotation and translation need no scaling; each fit keeps its own damping and stops
+    on its own. scipy's least_squares does the same at several times the overhead per
+    step, for the few hundred points here.
     """
 
-    def cost(r: np.ndarray) -> float:
-        return float(np.sum(np.sqrt(1.0 + (r / scale) ** 2) - 1.0))
+    def cost(r: np.ndarray) -> np.ndarray:
+        return np.sum(np.sqrt(1.0 + (r / scale) ** 2) - 1.0, axis=1)
 
-    x = np.zeros(6)
-    r, jac = evaluate(x)
+    x = np.zeros((size, 6))
+    r, jac = evaluate(x, np.arange(size))
     current = cost(r)
-    damping = 1e-3
+    damping = np.full(size, 1e-3)
+    active = np.arange(size)
     for _ in range(iterations):
-        weight = 1.0 / np.sqrt(1.0 + (r / scale) ** 2)
-        normal = jac.T @ (weight[:, None] * jac)
-        gradient = jac.T @ (weight * r)
-        diagonal = np.diag(normal) + 1e-12
-        step = -np.linalg.solve(normal + damping * np.diag(diagonal), gradient)
-        r_new, jac_new = evaluate(x + step)
+        weight = 1.0 / np.sqrt(1.0 + (r[active] / scale) ** 2)
+        j = jac[active]
+        normal = j.transpose(0, 2, 1) @ (weight[..., None] * j)
+        gradient = np.einsum("kmi,km->ki", j, weight * r[active])
+        diagonal = np.diagonal(normal, axis1=1, axis2=2) + 1e-12
+        damped = normal + (damping[active, None] * diagonal)[:, :, None] * np.eye(6)
+        step = -np.linalg.solve(damped, gradient[..., None])[..., 0]
+        r_new, jac_new = evaluate(x[active] + step, active)
         new = cost(r_new)
-        if new < current:
-            x, r, jac = x + step, r_new, jac_new
-            converged = current - new < 1e-6 * current
-            current = new
-            damping = max(damping / 3.0, 1e-7)
-            if converged:
-                break
-        else:
-            damping *= 4.0
-            if damping > 1e6:
-                break
+        better = new < current[active]
+        took = active[better]
+        x[took] += step[better]
+        r[took], jac[took] = r_new[better], jac_new[better]
+        converged = current[took] - new[better] < 1e-6 * current[took]
+        current[took] = new[better]
+        damping[took] = np.maximum(damping[took] / 3.0, 1e-7)
+        damping[active[~better]] *= 4.0
+        stop = np.zeros(size, bool)
+        stop[took[converged]] = True
+        stop[active[~better]] = damping[active[~better]] > 1e6
+        active = active[~stop[active]]
+        if not len(active):
+            break
     return x
 
 
@@ -269,36 +321,72 @@ def _refine(
     iterations: int = 30,
 ) -> tuple[Rigid3, float]:  # fmt: skip
     """Give ``pose`` moved to bring the model onto the maps' features, with
-    :func:`_score`'s cost; the update's Jacobian is analytic (the map's slope chained
+    :func:`_scores`' cost; the update's Jacobian is analytic (the map's slope chained
     with the projection's)."""
+    return _refine_many(camera, [pose], model, dmap, cap_px, iterations)[0]
+
+
+def _refine_many(
+    camera: Camera, poses: list[Rigid3], model: _Model, dmap: _DistanceMap, cap_px: float,
+    iterations: int = 30,
+) -> list[tuple[Rigid3, float]]:  # fmt: skip
+    """Give each of ``poses`` refined as :func:`_refine` does, all in one batch (the
+    coarse search refines dozens of starts, each costing mostly numpy's overhead)."""
+    if not poses:
+        return []
     # Only the points inside the picture at the start are fitted. Points that enter it
     # later would pay less than the cap on any clutter, and the fit would shrink the
     # model (raise the camera) to gather them; points far out of view cost time only.
-    inside = _inside(_project(camera, pose, model.points_m), *dmap.size)
-    fitted = model.take(inside) if inside.sum() >= 20 else model
-    points_cam = pose.apply(fitted.points_m)
+    inside = _inside_many(camera, poses, model, dmap)
+    fitted = [model.take(mine) if mine.sum() >= 20 else model for mine in inside]
+    batch = _Batch.of(poses, fitted)
     x = _levenberg_marquardt(
-        lambda x: _residual_jacobian(camera, points_cam, fitted.along, dmap, cap_px, x),
-        cap_px / 6.0, iterations,
+        lambda x, rows: _residual_jacobian(camera, batch.rows(rows), dmap, cap_px, x),
+        len(poses), cap_px / 6.0, iterations,
     )  # fmt: skip
-    out = Rigid3.from_rotvec(x[:3], x[3:]) * pose
-    return out, _score(camera, out, model, dmap, cap_px)
+    out = [
+        Rigid3.from_rotvec(step[:3], step[3:]) * pose for step, pose in zip(x, poses, strict=True)
+    ]
+    return list(zip(out, _scores(camera, out, model, dmap, cap_px).tolist(), strict=True))
 
 
-def _score(camera: Camera, pose: Rigid3, model: _Model, dmap: _DistanceMap, cap_px: float) -> float:
-    """Give the mean capped distance (px) of the model points inside the picture, the
-    along-axis and the other points weighed alike.
+def _project_many(camera: Camera, poses: list[Rigid3], points: np.ndarray) -> np.ndarray:
+    """Give the pixels (B, N, 2) of ``points`` (N, 3) from each of ``poses``, as _project."""
+    points_cam = np.concatenate([pose.apply(points) for pose in poses])
+    return _project_cam(camera, points_cam).reshape(len(poses), len(points), 2)
+
+
+def _inside_many(
+    camera: Camera, poses: list[Rigid3], model: _Model, dmap: _DistanceMap
+) -> np.ndarray:
+    """Tell which model points (B, N) each of ``poses`` draws inside the maps."""
+    uv = _project_many(camera, poses, model.points_m)
+    return _inside(uv.reshape(-1, 2), *dmap.size).reshape(uv.shape[:2])
+
+
+def _scores(
+    camera: Camera, poses: list[Rigid3], model: _Model, dmap: _DistanceMap, cap_px: float
+) -> np.ndarray:
+    """Give each pose's mean capped distance (B,) (px) of the model points inside the
+    picture, the along-axis and the other points weighed alike; infinite with fewer than
+    20 inside.
 
     Points outside are not scored, as in the translation search, so poses that show
     different parts of a long collector compare fairly.
     """
-    uv = _project(camera, pose, model.points_m)
-    inside = _inside(uv, *dmap.size)
-    if inside.sum() < 20:
-        return float("inf")
-    along = model.along[inside]
-    dist = dmap.sample(uv[inside], along, cap_px)[:, 0]
+    uv = _project_many(camera, poses, model.points_m)
+    inside = _inside(uv.reshape(-1, 2), *dmap.size).reshape(uv.shape[:2])
+    along = np.broadcast_to(model.along, inside.shape)
+    dist = np.zeros(inside.shape)
+    dist[inside] = dmap.sample(uv[inside], along[inside], cap_px)[:, 0]
     # Each kind of edge counts half: clutter along the axis holds the along-axis points
     # of any pose on the mirror, and they outnumber the others.
-    means = [float(np.mean(dist[mine])) for mine in (along, ~along) if mine.any()]
-    return float(np.mean(means))
+    sums, counts = [], []
+    for mine in (inside & along, inside & ~along):
+        sums.append(np.where(mine, dist, 0.0).sum(axis=1))
+        counts.append(mine.sum(axis=1))
+    sums, counts = np.array(sums), np.array(counts)
+    means = sums / np.maximum(counts, 1)
+    out = (means * (counts > 0)).sum(axis=0) / np.maximum((counts > 0).sum(axis=0), 1)
+    out[inside.sum(axis=1) < 20] = np.inf
+    return out

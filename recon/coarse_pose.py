@@ -27,6 +27,7 @@ from recon.chamfer_fit import (
     _Model,
     _project,
     _refine,
+    _refine_many,
 )
 from recon.design import TroughDesign
 from recon.transforms import Rigid3
@@ -218,15 +219,18 @@ class _Search:
         """Give every translation reading of ``starts`` refined quickly on the search's
         picture, with its cost (reduced px, with the prior's term)."""
         cap = self.config.wide_cap_px * self.scale
-        out = []
-        for start in starts:
-            readings, _ = _shift_search(self.cam_h, start, self.model, self.half.maps, cap)
-            for reading in readings:
-                pose, cost = _refine(
-                    self.cam_h, reading, self.quick_model, self.half, cap, self.config.quick_steps
-                )
-                out.append((cost / self.scale + _prior_cost(pose, self.prior, self.config), pose))
-        return out
+        readings = [
+            reading
+            for start in starts
+            for reading in _shift_search(self.cam_h, start, self.model, self.half.maps, cap)[0]
+        ]
+        refined = _refine_many(
+            self.cam_h, readings, self.quick_model, self.half, cap, self.config.quick_steps
+        )
+        return [
+            (cost / self.scale + _prior_cost(pose, self.prior, self.config), pose)
+            for pose, cost in refined
+        ]
 
     def refine(self, start: Rigid3) -> tuple[Rigid3, float] | None:
         """Give ``start`` refined on the reduced image with its cost (px); None when a

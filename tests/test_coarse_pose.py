@@ -10,7 +10,14 @@ from detect_fixtures import small_scene
 
 from detect.preprocess import edge_distance_map, grey_from_bytes
 from recon.camera import Camera
-from recon.chamfer_fit import _DistanceMap, _Model, _refine, _residual_jacobian
+from recon.chamfer_fit import (
+    _Batch,
+    _DistanceMap,
+    _Model,
+    _refine,
+    _refine_many,
+    _residual_jacobian,
+)
 from recon.coarse_pose import CoarseConfig, _apart_px, _starts, coarse_pose
 from recon.column_check import column_pitch_m, shifted
 from recon.transforms import Rigid3
@@ -95,14 +102,17 @@ def test_analytic_jacobian_matches_finite_differences():
     maps = np.stack([10 + 4 * np.sin(u / 37) * np.cos(v / 29), 12 + 3 * np.cos(u / 41 + v / 53)])
     dmap = _DistanceMap(maps.astype(np.float32))
     x = np.array([0.01, -0.015, 0.02, 0.05, -0.04, 0.1])
-    _, jac = _residual_jacobian(camera, points_cam, along, dmap, 30.0, x)
+    batch = _Batch(points_cam[None], along[None], np.ones((1, 200), bool))
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        return _residual_jacobian(camera, batch, dmap, 30.0, x[None])[0][0]
+
+    jac = _residual_jacobian(camera, batch, dmap, 30.0, x[None])[1][0]
     numeric = np.empty_like(jac)
     for k in range(6):
         step = np.zeros(6)
         step[k] = 1e-4 if k < 3 else 1e-3
-        plus = _residual_jacobian(camera, points_cam, along, dmap, 30.0, x + step)[0]
-        minus = _residual_jacobian(camera, points_cam, along, dmap, 30.0, x - step)[0]
-        numeric[:, k] = (plus - minus) / (2 * step[k])
+        numeric[:, k] = (residuals(x + step) - residuals(x - step)) / (2 * step[k])
     scale = np.abs(numeric).max(axis=0)
     assert np.all(scale > 1.0)  # every parameter moves the residuals
     assert np.all(np.abs(jac - numeric).max(axis=0) < 0.03 * scale)
@@ -156,3 +166,26 @@ def test_basins_compare_only_the_points_in_the_picture():
     # A pose that shows none of the model has nothing to compare.
     away = Rigid3(np.eye(3), np.array([0.0, 0.0, -100.0])) * truth
     assert _apart_px(camera, away, truth, model) == float("inf")
+
+
+def test_refining_in_a_batch_gives_each_pose_as_alone():
+    scene, grey = _scene(), _grey(1)
+    truth = scene.cam_from_world[1]
+    camera = scene.camera.scaled(grey.factor)
+    vanishing = camera.matrix() @ truth.rotation[:, 1]
+    dmap = _DistanceMap(edge_distance_map(grey.reduced, 30.0, vanishing))
+    model = _Model.of(scene.design, 4)
+    starts = [
+        truth,
+        _perturbed(truth, np.array([0.03, -0.02, 0.04]), np.array([0.3, -0.2, 0.2])),
+        _perturbed(truth, np.array([-0.2, 0.1, 0.3]), np.array([1.0, 1.0, 0.0])),
+    ]
+    # The fits stop after different numbers of steps: none may hold up or move another.
+    together = _refine_many(camera, starts, model, dmap, 12.0, 6)
+    for start, (pose, cost_px) in zip(starts, together, strict=True):
+        alone, alone_cost_px = _refine(camera, start, model, dmap, 12.0, 6)
+        assert cost_px == pytest.approx(alone_cost_px, rel=1e-9)
+        np.testing.assert_allclose(pose.rotation, alone.rotation, atol=1e-10)
+        np.testing.assert_allclose(pose.translation, alone.translation, atol=1e-10)
+    # Two-sided: the perturbed starts did move.
+    assert np.linalg.norm(together[2][0].centre() - starts[2].centre()) > 0.05
