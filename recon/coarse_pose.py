@@ -101,23 +101,83 @@ def _box_count(
     return band[:, x_hi] - band[:, x_lo]
 
 
+class _Spectra:
+    """The translation search's maps, less their cap, with their DFTs at each size asked
+    for: every start correlates its model with the same maps, so each map is transformed
+    once per DFT size rather than once per start.
+
+    Parameters
+    ----------
+    maps : (2, h, w) float32 ndarray
+        Capped distances (px): to along-axis features, and to the others.
+    cap : float
+        Their cap; beyond the picture the maps are taken to be at it.
+    """
+
+    def __init__(self, maps: np.ndarray, cap: float) -> None:
+        self.maps = maps
+        self.cap = cap
+        # Less the cap, the maps are zero beyond the picture: a correlation zero-padded to
+        # any size sees them extended with the cap.
+        self._excess = (maps - np.float32(cap)).astype(np.float32)
+        self._spectra: dict[tuple[int, int], list[np.ndarray]] = {}
+
+    def correlate(
+        self, impulses: np.ndarray, top_left: tuple[int, int], shape: tuple[int, int]
+    ) -> np.ndarray:
+        """Give, for every shift s = ``top_left`` + (i, j) with (i, j) < ``shape``, the sum
+        over both maps of impulses[k][p] * maps[k][p + s] (rows, columns), the maps taken
+        at the cap beyond the picture: cv2.matchTemplate's TM_CCORR of the pictures
+        padded with the cap.
+
+        Only shifts that put some of ``impulses`` (2, sh, sw) in the picture are given
+        right: the DFT is circular, only as long as the picture and the impulses' box
+        together, and the other shifts read what wraps round (the translation search
+        does not score them).
+        """
+        h, w = self.maps.shape[1:]
+        sh, sw = impulses.shape[1:]
+        # Rounded up to 32 px: starts of about the same size share the maps' transforms.
+        size = tuple(cv2.getOptimalDFTSize(-(-n // 32) * 32) for n in (h + sh - 1, w + sw - 1))
+        if size not in self._spectra:
+            self._spectra[size] = [cv2.dft(_padded(e, size)) for e in self._excess]
+        # Sum over p of m[p] e[p + s]: the spectrum of e times that of m conjugated.
+        product = sum(
+            cv2.mulSpectrums(spectrum, cv2.dft(_padded(m, size), nonzeroRows=sh), 0, conjB=True)
+            for spectrum, m in zip(self._spectra[size], impulses, strict=True)
+        )
+        corr = cv2.dft(product, flags=cv2.DFT_INVERSE | cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)
+        rows = (top_left[0] + np.arange(shape[0])) % size[0]
+        cols = (top_left[1] + np.arange(shape[1])) % size[1]
+        return corr[np.ix_(rows, cols)] + np.float32(self.cap * impulses.sum())
+
+
+def _padded(picture: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Give ``picture`` (h, w) float32 in the top left of zeros of ``size`` (rows, cols)."""
+    out = np.zeros(size, np.float32)
+    out[: picture.shape[0], : picture.shape[1]] = picture
+    return out
+
+
 def _shift_search(
-    camera: Camera, pose: Rigid3, model: _Model, dist: np.ndarray, cap: float,
-    min_inside: float = 0.3, max_shift: float = 0.5,
+    camera: Camera, pose: Rigid3, model: _Model, spectra: _Spectra, min_inside: float = 0.3,
+    max_shift: float = 0.5,
 ) -> tuple[list[Rigid3], float]:  # fmt: skip
-    """Give ``pose`` turned, and moved, so that its edge model best matches the maps
-    ``dist`` (2, h, w; along-axis features, others) in image translation, with the
-    match's cost.
+    """Give ``pose`` turned, and moved, so that its edge model best matches the maps of
+    ``spectra`` (along-axis features, others) in image translation, with the match's
+    cost.
 
     The best image shift is read two ways: the camera turned (a gimbal error) and the
     camera moved parallel to the image at the model's median depth (a GNSS error);
     ``[pose]`` alone when nothing matches.
 
     Every shift is scored at once (OpenCV's DFT correlation, several times faster than
-    scipy's); the cost is the mean capped distance over the model points.
+    scipy's, with the maps' transforms shared by all starts); the cost is the mean capped
+    distance over the model points.
     """
+    cap = spectra.cap
     uv = _project(camera, pose, model.points_m, reach=1.4)
-    h, w = dist.shape[1:]
+    h, w = spectra.maps.shape[1:]
     ok = (uv[:, 0] > -w / 2) & (uv[:, 0] < 1.5 * w) & (uv[:, 1] > -h / 2) & (uv[:, 1] < 1.5 * h)
     if ok.sum() < 10:
         return [pose], float(cap)
@@ -129,17 +189,13 @@ def _shift_search(
     impulses = np.zeros((2, size[1], size[0]), np.float32)
     np.add.at(impulses, (np.where(model.along[ok], 0, 1), pts[:, 1], pts[:, 0]), 1.0)
     # Cost of shift d = sum over points of dist[p + d], for shifts up to max_shift of the
-    # picture (the prior is good to a third of it): the correlation runs on the model's
-    # box grown by that much, filled with the cap outside the picture.
+    # picture (the prior is good to a third of it): the correlation covers the model's
+    # box grown by that much (the window), the maps at the cap outside the picture.
     mx, my = int(max_shift * w), int(max_shift * h)
     x0, y0 = int(origin[0]) - mx, int(origin[1]) - my
-    big_w, big_h = int(size[0]) + 2 * mx, int(size[1]) + 2 * my
-    window = np.full((2, big_h, big_w), cap, np.float32)
-    xa, xb = max(x0, 0), min(x0 + big_w, w)
-    ya, yb = max(y0, 0), min(y0 + big_h, h)
-    if xb > xa and yb > ya:
-        window[:, ya - y0 : yb - y0, xa - x0 : xb - x0] = dist[:, ya:yb, xa:xb]
-    total = sum(cv2.matchTemplate(window[k], impulses[k], cv2.TM_CCORR) for k in range(2))
+    xa, xb = max(x0, 0), min(x0 + int(size[0]) + 2 * mx, w)
+    ya, yb = max(y0, 0), min(y0 + int(size[1]) + 2 * my, h)
+    total = spectra.correlate(impulses, (y0, x0), (2 * my + 1, 2 * mx + 1))
     impulse = impulses.sum(axis=0)
     # Only points inside the picture are scored, by their mean distance: a plain sum
     # favours shifts that crowd the model's dense far end into the picture (clutter
@@ -212,6 +268,7 @@ class _Search:
     dmap: _DistanceMap  # ... its maps
     cam_h: Camera  # of the translation search's picture
     half: _DistanceMap  # ... its maps
+    spectra: _Spectra  # ... and their transforms, for the translation search
     scale: float  # its pixels per reduced pixel
     refined: list[tuple[Rigid3, Rigid3, float]]  # start, refined pose, cost (px)
 
@@ -222,7 +279,7 @@ class _Search:
         readings = [
             reading
             for start in starts
-            for reading in _shift_search(self.cam_h, start, self.model, self.half.maps, cap)[0]
+            for reading in _shift_search(self.cam_h, start, self.model, self.spectra)[0]
         ]
         refined = _refine_many(
             self.cam_h, readings, self.quick_model, self.half, cap, self.config.quick_steps
@@ -298,7 +355,8 @@ def coarse_pose(
     search = _Search(
         prior, config, _Model.of(design, config.points_per_edge),
         _Model.of(design, config.quick_points_per_edge), cam_r, _DistanceMap(dist),
-        camera.scaled(factor * sf), _DistanceMap(half * sf), sf, [],
+        camera.scaled(factor * sf), _DistanceMap(half * sf),
+        _Spectra(half * sf, config.wide_cap_px * sf), sf, [],
     )  # fmt: skip
     starts = _starts(prior, search.model, config)
     # The prior's own scale first (every turn): when its best fit lies on the image's

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 
+import cv2
 import numpy as np
 import pytest
 from detect_fixtures import small_scene
@@ -18,7 +19,14 @@ from recon.chamfer_fit import (
     _refine_many,
     _residual_jacobian,
 )
-from recon.coarse_pose import CoarseConfig, _apart_px, _starts, coarse_pose
+from recon.coarse_pose import (
+    CoarseConfig,
+    _apart_px,
+    _box_count,
+    _Spectra,
+    _starts,
+    coarse_pose,
+)
 from recon.column_check import column_pitch_m, shifted
 from recon.transforms import Rigid3
 from scenes.scene import render_image
@@ -189,3 +197,26 @@ def test_refining_in_a_batch_gives_each_pose_as_alone():
         np.testing.assert_allclose(pose.translation, alone.translation, atol=1e-10)
     # Two-sided: the perturbed starts did move.
     assert np.linalg.norm(together[2][0].centre() - starts[2].centre()) > 0.05
+
+
+def test_shared_spectra_correlate_as_match_template_on_cap_padded_maps():
+    rng = np.random.default_rng(3)
+    cap = 7.0
+    maps = np.minimum(rng.uniform(0, 10, (2, 60, 80)), cap).astype(np.float32)
+    spectra = _Spectra(maps, cap)
+    for size, top_left in (((25, 40), (-20, -30)), ((50, 31), (10, 5)), ((12, 90), (-5, -50))):
+        impulses = np.zeros((2, *size), np.float32)
+        impulses[:, rng.integers(0, size[0], 40), rng.integers(0, size[1], 40)] = 1.0
+        shape = (101, 141)
+        window = np.full((2, size[0] + shape[0] - 1, size[1] + shape[1] - 1), cap, np.float32)
+        # The maps where the window covers them, the cap elsewhere.
+        y0, x0 = top_left
+        ya, xa = max(y0, 0), max(x0, 0)
+        yb, xb = min(y0 + window.shape[1], 60), min(x0 + window.shape[2], 80)
+        window[:, ya - y0 : yb - y0, xa - x0 : xb - x0] = maps[:, ya:yb, xa:xb]
+        expected = sum(cv2.matchTemplate(window[k], impulses[k], cv2.TM_CCORR) for k in range(2))
+        got = spectra.correlate(impulses, top_left, shape)
+        # Shifts that put none of the impulses in the picture are not given.
+        inside = _box_count(impulses.sum(axis=0), (-y0, 60 - y0), (-x0, 80 - x0), shape) > 0
+        assert inside.sum() > 100 and (~inside).any()
+        np.testing.assert_allclose(got[inside], expected[inside], rtol=1e-4, atol=1e-3)
