@@ -71,8 +71,15 @@ class _DistanceMap:
         """Give distance and gradient (px per px along u and v) at pixels ``uv_px`` (N, 2),
         shape (N, 3), from the along-axis map where ``along`` (N,) holds; capped at
         ``cap_px`` (no slope there), which points outside the picture pay."""
-        inside = _inside(uv_px, *self.size)
-        out = np.zeros((len(uv_px), 3), np.float64)
+        return self.sample_rows(uv_px[:, 0], uv_px[:, 1], along, cap_px).T
+
+    def sample_rows(
+        self, u_px: np.ndarray, v_px: np.ndarray, along: np.ndarray, cap_px: float
+    ) -> np.ndarray:
+        """Give :meth:`sample`'s distance and gradient at pixels (``u_px``, ``v_px``), each
+        (N,), as rows: shape (3, N)."""
+        inside = (u_px >= 0) & (v_px >= 0) & (u_px <= self.size[0] - 1) & (v_px <= self.size[1] - 1)
+        out = np.zeros((3, len(u_px)), np.float64)
         for k, mine in enumerate((along, ~along)):
             pick = np.flatnonzero(inside & mine)
             if not len(pick):
@@ -81,14 +88,15 @@ class _DistanceMap:
             # differences of the bilinear map, the slope the least squares sees. One
             # channel at a time: OpenCV interpolates a single float channel exactly, and
             # several on a 1/32 px grid.
-            u = uv_px[pick, 0].astype(np.float32)[None] + _NEIGHBOURS_PX[:, 0:1]
-            v = uv_px[pick, 1].astype(np.float32)[None] + _NEIGHBOURS_PX[:, 1:2]
+            u = u_px[pick].astype(np.float32)[None] + _NEIGHBOURS_PX[:, 0:1]
+            v = v_px[pick].astype(np.float32)[None] + _NEIGHBOURS_PX[:, 1:2]
             d = cv2.remap(self.maps[k], u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            out[pick, 0] = d[0]
-            out[pick, 1] = 0.5 * (d[1] - d[2])
-            out[pick, 2] = 0.5 * (d[3] - d[4])
-        capped = ~inside | (out[:, 0] >= cap_px)
-        out[capped] = (cap_px, 0.0, 0.0)
+            out[0, pick] = d[0]
+            out[1, pick] = 0.5 * (d[1] - d[2])
+            out[2, pick] = 0.5 * (d[3] - d[4])
+        capped = ~inside | (out[0] >= cap_px)
+        out[0, capped] = cap_px
+        out[1:, capped] = 0.0
         return out
 
 
@@ -165,9 +173,12 @@ def _left_jacobian(rotvec: np.ndarray) -> np.ndarray:
 class _Batch:
     """Several fits' model points in their cameras' frames, padded to one length.
 
+    Coordinates are rows (B, 3, M) rather than points (B, M, 3): numpy runs the
+    arithmetic on each coordinate's contiguous row several times faster.
+
     Attributes
     ----------
-    points_cam : (B, M, 3) ndarray
+    points_cam : (B, 3, M) ndarray
         Each fit's points in the frame of its starting pose.
     along : (B, M) bool ndarray
         As _Model's.
@@ -183,16 +194,16 @@ class _Batch:
     def of(cls, poses: list[Rigid3], models: list[_Model]) -> _Batch:
         """Give the batch of ``models`` seen from ``poses`` (one each)."""
         length = max(len(m.points_m) for m in models)
-        points = np.zeros((len(models), length, 3))
+        # The padding sits in front of every camera; valid masks it out of the fit.
+        points = np.zeros((len(models), 3, length))
+        points[:, 2] = 1.0
         along = np.zeros((len(models), length), bool)
         valid = np.zeros((len(models), length), bool)
         for b, (pose, model) in enumerate(zip(poses, models, strict=True)):
             n = len(model.points_m)
-            points[b, :n] = pose.apply(model.points_m)
+            points[b, :, :n] = pose.apply(model.points_m).T
             along[b, :n] = model.along
             valid[b, :n] = True
-        # The padding sits in front of every camera; valid masks it out of the fit.
-        points[~valid] = (0.0, 0.0, 1.0)
         return cls(points, along, valid)
 
     def rows(self, which: np.ndarray) -> _Batch:
@@ -205,65 +216,66 @@ def _residual_jacobian(
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Give the capped distances (B, M) of the batch's points moved by the updates ``x``
     (B, 6: rotation vector, rad; translation, m; applied in the camera frame), and their
-    derivatives with respect to ``x``, shape (B, M, 6); zero on the padding.
+    derivatives with respect to ``x``, shape (B, 6, M); zero on the padding.
 
     Written out rather than through Camera.project, and for all fits at once: it runs a
     few hundred times per image on a few hundred points, where numpy's per-call overhead
     is most of the cost.
     """
-    turned = batch.points_cam @ _rotation(x[:, :3]).transpose(0, 2, 1)
-    moved = turned + x[:, None, 3:]
-    z = moved[..., 2]
+    turned = _rotation(x[:, :3]) @ batch.points_cam
+    moved = turned + x[:, 3:, None]
+    z = moved[:, 2]
     front = z > 1e-9
     z = np.where(front, z, 1.0)
-    xy = moved[..., :2] / z[..., None]
+    nx, ny = moved[:, 0] / z, moved[:, 1] / z
     # Points out of the lens model's reach are out of the picture (see _project).
-    seen = front & (np.hypot(xy[..., 0], xy[..., 1]) <= _radius_limit(camera, 1.0))
+    seen = front & (np.hypot(nx, ny) <= _radius_limit(camera, 1.0))
     unseen = ~(seen & batch.valid)
-    uv, lens = _distort_with_slopes(camera, xy.reshape(-1, 2))
-    uv[unseen.reshape(-1)] = -1e6
-    sampled = dmap.sample(uv, batch.along.reshape(-1), cap_px).reshape(*z.shape, 3)
+    u, v, (dxx, dxy, dyy) = _distort_with_slopes(camera, nx, ny)
+    u[unseen] = -1e6
+    v[unseen] = -1e6
+    sampled = dmap.sample_rows(u.ravel(), v.ravel(), batch.along.ravel(), cap_px)
+    dist, slope_u, slope_v = sampled.reshape(3, *z.shape)
     # Chain rule: map slope (px/px) . lens (px per normalised unit) . perspective division
     # (per m) gives the slope against the point; a rotation d moves a point p by
     # -[p]x J d, so its row is (p x g) J.
-    g0, g1 = sampled[..., 1] * camera.fx, sampled[..., 2] * camera.fy
-    dxx, dxy, dyy = (s.reshape(z.shape) for s in lens)
+    g0, g1 = slope_u * camera.fx, slope_v * camera.fy
     gx = g0 * dxx + g1 * dxy
     gy = g0 * dxy + g1 * dyy
-    jac = np.empty((*z.shape, 6))
-    jac[..., 3] = gx / z
-    jac[..., 4] = gy / z
-    jac[..., 5] = -(gx * xy[..., 0] + gy * xy[..., 1]) / z
-    jac[unseen, 3:] = 0.0
-    p, grad = turned, jac[..., 3:]
-    cross = np.empty((*z.shape, 3))
-    cross[..., 0] = p[..., 1] * grad[..., 2] - p[..., 2] * grad[..., 1]
-    cross[..., 1] = p[..., 2] * grad[..., 0] - p[..., 0] * grad[..., 2]
-    cross[..., 2] = p[..., 0] * grad[..., 1] - p[..., 1] * grad[..., 0]
-    jac[..., :3] = cross @ _left_jacobian(x[:, :3])
-    return np.where(batch.valid, sampled[..., 0], 0.0), jac
+    jac = np.empty((len(z), 6, z.shape[1]))
+    jac[:, 3] = gx / z
+    jac[:, 4] = gy / z
+    jac[:, 5] = -(gx * nx + gy * ny) / z
+    jac[:, 3:] *= ~unseen[:, None]
+    p, grad = turned, jac[:, 3:]
+    cross = np.empty_like(p)
+    cross[:, 0] = p[:, 1] * grad[:, 2] - p[:, 2] * grad[:, 1]
+    cross[:, 1] = p[:, 2] * grad[:, 0] - p[:, 0] * grad[:, 2]
+    cross[:, 2] = p[:, 0] * grad[:, 1] - p[:, 1] * grad[:, 0]
+    jac[:, :3] = _left_jacobian(x[:, :3]).transpose(0, 2, 1) @ cross
+    return np.where(batch.valid, dist, 0.0), jac
 
 
-def _distort_with_slopes(camera: Camera, xy: np.ndarray) -> tuple[np.ndarray, tuple]:
-    """Give the pixels (N, 2) of undistorted normalised points ``xy`` (N, 2) and the lens's
-    slopes there: d(distorted x)/dx, the cross term, d(distorted y)/dy, each (N,).
+def _distort_with_slopes(
+    camera: Camera, x: np.ndarray, y: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """Give the pixels u, v of undistorted normalised points ``x``, ``y`` (any one shape)
+    and the lens's slopes there: d(distorted x)/dx, the cross term, d(distorted y)/dy.
 
     The same sums as Camera.distort and Camera._distort_jacobian, their shared terms
     computed once: this runs a few hundred times per image on a few hundred points.
     """
-    x, y = xy[:, 0], xy[:, 1]
     k1, k2, k3, p1, p2 = camera.k1, camera.k2, camera.k3, camera.p1, camera.p2
     r2 = x * x + y * y
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
     xy2 = 2.0 * x * y
-    uv = np.empty((len(x), 2))
-    uv[:, 0] = (x * radial + p1 * xy2 + p2 * (r2 + 2.0 * x * x)) * camera.fx + camera.cx
-    uv[:, 1] = (y * radial + p1 * (r2 + 2.0 * y * y) + p2 * xy2) * camera.fy + camera.cy
+    u = (x * radial + p1 * xy2 + p2 * (r2 + 2.0 * x * x)) * camera.fx + camera.cx
+    v = (y * radial + p1 * (r2 + 2.0 * y * y) + p2 * xy2) * camera.fy + camera.cy
     d_radial_d_r2 = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3)
     dxx = radial + 2 * x * x * d_radial_d_r2 + 2 * p1 * y + 6 * p2 * x
     dxy = 2 * x * y * d_radial_d_r2 + 2 * p1 * x + 2 * p2 * y
     dyy = radial + 2 * y * y * d_radial_d_r2 + 6 * p1 * y + 2 * p2 * x
-    return uv, (dxx, dxy, dyy)
+    return u, v, (dxx, dxy, dyy)
 
 
 def _levenberg_marquardt(
@@ -273,7 +285,7 @@ def _levenberg_marquardt(
     """Give the updates (B, 6) that minimise the soft-L1 costs of ``size`` (B) fits at once.
 
     ``evaluate(x, rows)`` gives the residuals (K, M) of the fits ``rows`` (K,) at updates
-    ``x`` (K, 6) and their Jacobians (K, M, 6); ``scale`` is where the loss turns from
+    ``x`` (K, 6) and their Jacobians (K, 6, M); ``scale`` is where the loss turns from
     quadratic to linear (px). Each iteration reweights the normal equations by the loss
     (iteratively reweighted least squares) and damps them on their diagonal, so the units
     of rotation and translation need no scaling; each fit keeps its own damping and stops
@@ -292,8 +304,8 @@ def _levenberg_marquardt(
     for _ in range(iterations):
         weight = 1.0 / np.sqrt(1.0 + (r[active] / scale) ** 2)
         j = jac[active]
-        normal = j.transpose(0, 2, 1) @ (weight[..., None] * j)
-        gradient = np.einsum("kmi,km->ki", j, weight * r[active])
+        normal = j @ (weight[:, None] * j).transpose(0, 2, 1)
+        gradient = (j @ (weight * r[active])[..., None])[..., 0]
         diagonal = np.diagonal(normal, axis1=1, axis2=2) + 1e-12
         damped = normal + (damping[active, None] * diagonal)[:, :, None] * np.eye(6)
         step = -np.linalg.solve(damped, gradient[..., None])[..., 0]

@@ -110,12 +110,12 @@ def test_analytic_jacobian_matches_finite_differences():
     maps = np.stack([10 + 4 * np.sin(u / 37) * np.cos(v / 29), 12 + 3 * np.cos(u / 41 + v / 53)])
     dmap = _DistanceMap(maps.astype(np.float32))
     x = np.array([0.01, -0.015, 0.02, 0.05, -0.04, 0.1])
-    batch = _Batch(points_cam[None], along[None], np.ones((1, 200), bool))
+    batch = _Batch(points_cam.T[None], along[None], np.ones((1, 200), bool))
 
     def residuals(x: np.ndarray) -> np.ndarray:
         return _residual_jacobian(camera, batch, dmap, 30.0, x[None])[0][0]
 
-    jac = _residual_jacobian(camera, batch, dmap, 30.0, x[None])[1][0]
+    jac = _residual_jacobian(camera, batch, dmap, 30.0, x[None])[1][0].T
     numeric = np.empty_like(jac)
     for k in range(6):
         step = np.zeros(6)
