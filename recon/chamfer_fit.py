@@ -302,30 +302,34 @@ def _levenberg_marquardt(
     damping = np.full(size, 1e-3)
     active = np.arange(size)
     for _ in range(iterations):
-        weight = 1.0 / np.sqrt(1.0 + (r[active] / scale) ** 2)
-        j = jac[active]
-        normal = j @ (weight[:, None] * j).transpose(0, 2, 1)
-        gradient = (j @ (weight * r[active])[..., None])[..., 0]
-        diagonal = np.diagonal(normal, axis1=1, axis2=2) + 1e-12
-        damped = normal + (damping[active, None] * diagonal)[:, :, None] * np.eye(6)
-        step = -np.linalg.solve(damped, gradient[..., None])[..., 0]
+        step = _damped_steps(r[active], jac[active], damping[active], scale)
         r_new, jac_new = evaluate(x[active] + step, active)
         new = cost(r_new)
         better = new < current[active]
-        took = active[better]
+        took, rejected = active[better], active[~better]
         x[took] += step[better]
         r[took], jac[took] = r_new[better], jac_new[better]
         converged = current[took] - new[better] < 1e-6 * current[took]
         current[took] = new[better]
         damping[took] = np.maximum(damping[took] / 3.0, 1e-7)
-        damping[active[~better]] *= 4.0
-        stop = np.zeros(size, bool)
-        stop[took[converged]] = True
-        stop[active[~better]] = damping[active[~better]] > 1e6
-        active = active[~stop[active]]
+        damping[rejected] *= 4.0
+        done = np.concatenate([took[converged], rejected[damping[rejected] > 1e6]])
+        active = np.setdiff1d(active, done)
         if not len(active):
             break
     return x
+
+
+def _damped_steps(r: np.ndarray, jac: np.ndarray, damping: np.ndarray, scale: float) -> np.ndarray:
+    """Give the Levenberg-Marquardt steps (K, 6) of fits with residuals ``r`` (K, M),
+    Jacobians ``jac`` (K, 6, M) and dampings (K,), the normal equations weighted by the
+    soft-L1 loss of ``scale`` (px)."""
+    weight = 1.0 / np.sqrt(1.0 + (r / scale) ** 2)
+    normal = jac @ (weight[:, None] * jac).transpose(0, 2, 1)
+    gradient = (jac @ (weight * r)[..., None])[..., 0]
+    diagonal = np.diagonal(normal, axis1=1, axis2=2) + 1e-12
+    damped = normal + (damping[:, None] * diagonal)[:, :, None] * np.eye(6)
+    return -np.linalg.solve(damped, gradient[..., None])[..., 0]
 
 
 def _refine(
