@@ -156,6 +156,7 @@ def _fine(
     config: DetectConfig,
 ) -> tuple[Rigid3, Prediction, CornerMeasurements] | str:  # fmt: skip
     """Give the pose and corners after the measuring passes, or why there are none."""
+    pred = None  # what ``pose`` predicts, when the contour pass kept it as it was
     if config.contour_pass:
         # The study's corner finding first: from contours in regions sized from the
         # facets, to the pixel, tolerant of a start tens of pixels off.
@@ -173,6 +174,8 @@ def _fine(
         agree = len(residual) > 0 and np.median(residual) <= config.contour_max_median_px
         if result.pose is not None and agree:
             pose = result.pose
+        else:
+            pred = result.pred
     result = None
     for i, search in enumerate(config.search_px):
         # Only the last pass, whose corners are reported, fits edge models (costly).
@@ -180,11 +183,11 @@ def _fine(
         corners = config.corners if last else quick(config.corners)
         result = measure_pass(
             grey.full, camera, design, pose, search, noise, corners, config.predict,
-            config.huber_px,
+            config.huber_px, pred,
         )  # fmt: skip
         if result.pose is None:
             return "no trough found: too few corners for a pose"
-        pose = result.pose
+        pose, pred = result.pose, None
     if result is None:
         return "no measuring pass configured"
     return pose, result.pred, result.meas

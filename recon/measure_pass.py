@@ -86,10 +86,16 @@ def quick(corners: CornerConfig) -> CornerConfig:
 def measure_pass(
     image: np.ndarray, camera: Camera, design: TroughDesign, pose: Rigid3, search_px: float,
     noise: float, corners: CornerConfig, predict_config: PredictConfig, huber_px: float,
+    pred: Prediction | None = None,
 ) -> Pass:  # fmt: skip
     """Give the corners predicted from ``pose``, measured in ``search_px`` windows of the
-    full-resolution ``image`` (H, W), and the pose refitted to them (robust PnP)."""
-    pred = predict(camera, design, pose, predict_config)
+    full-resolution ``image`` (H, W), and the pose refitted to them (robust PnP).
+
+    ``pred``, when given, is what ``pose`` predicts with ``predict_config`` (a pass before
+    that kept its starting pose has it).
+    """
+    if pred is None:
+        pred = predict(camera, design, pose, predict_config)
     meas = refine_corners(image, pred.query, search_px, noise, corners)
     residual = np.full(len(pred), np.inf)
     found = np.flatnonzero(meas.found)

@@ -92,10 +92,9 @@ def test_facets_cut_by_the_image_border_are_measured(tmp_path, conditions, low, 
     assert low <= np.median(errs) < high
 
 
-def test_contours_that_scatter_do_not_move_the_pose(tmp_path, monkeypatch):
-    # On a hazy, low-sun image the contours split facets by their shadows and the corners
-    # they give scatter by tens of pixels (et150-hard), here 40 px about a 15 px bias: their
-    # pose is not taken.
+def _scatter_contours(monkeypatch) -> None:
+    """Make the contour pass's corners scatter by 40 px about a 15 px bias, as the
+    contours that split facets by their shadows on a hazy, low-sun image (et150-hard)."""
     import recon.measure_pass as measure_pass_module
 
     real = measure_pass_module.contour_corners
@@ -106,7 +105,30 @@ def test_contours_that_scatter_do_not_move_the_pose(tmp_path, monkeypatch):
         return uv + 15.0 + rng.normal(0.0, 40.0, uv.shape), found
 
     monkeypatch.setattr(measure_pass_module, "contour_corners", scattered)
+
+
+def test_contours_that_scatter_do_not_move_the_pose(tmp_path, monkeypatch):
+    _scatter_contours(monkeypatch)
     _assert_flat_view_exact(small_scene(), tmp_path)
+
+
+def test_a_pose_the_contour_pass_keeps_is_predicted_once(tmp_path, monkeypatch):
+    import recon.measure_pass as measure_pass_module
+
+    _scatter_contours(monkeypatch)
+    real = measure_pass_module.predict
+    asked = []
+
+    def counted(camera, design, pose, config):
+        asked.append((pose.rotation.tobytes(), pose.translation.tobytes(), config))
+        return real(camera, design, pose, config)
+
+    monkeypatch.setattr(measure_pass_module, "predict", counted)
+    _errors(small_scene(), 0, tmp_path)
+    # The contour pass, the last measuring pass (the first takes the contour pass's
+    # prediction) and the column test's three at least.
+    assert len(asked) >= 5
+    assert len(set(asked)) == len(asked)
 
 
 def test_one_confidence_threshold_sets_what_is_reported():
