@@ -6,6 +6,7 @@ normalised coordinates ``(X/Z, Y/Z)`` of the camera frame (x right, y down, z fo
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import asdict, dataclass, fields
@@ -18,6 +19,12 @@ from recon.files import write_atomic
 from recon.transforms import Rigid3
 
 _PARAMS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+@functools.lru_cache(maxsize=256)
+def _max_normalised_radius(camera: Camera) -> float:
+    """Give :meth:`Camera.max_normalised_radius` (cameras are frozen: keyed by value)."""
+    return min(camera._border_radius(), camera.fold_radius())
 
 
 @dataclass(frozen=True)
@@ -195,8 +202,13 @@ class Camera:
         """Give the largest undistorted normalised radius that the image shows.
 
         Taken over the image border, and capped where the radial model stops being
-        monotonic (beyond it, far points fold back into the image).
+        monotonic (beyond it, far points fold back into the image). Computed once per
+        camera: every field-of-view test asks (about 45 times per image in detection).
         """
+        return _max_normalised_radius(self)
+
+    def _border_radius(self) -> float:
+        """Give the largest undistorted normalised radius on the image border, uncapped."""
         w, h = self.width - 0.5, self.height - 0.5
         t = np.linspace(0.0, 1.0, 33)
         border = np.concatenate(
@@ -207,8 +219,7 @@ class Camera:
                 np.stack([0 * t + w, t * h - 0.5], 1),
             ]
         )
-        radius = float(np.max(np.linalg.norm(self.pixel_to_normalised(border), axis=1)))
-        return min(radius, self.fold_radius())
+        return float(np.max(np.linalg.norm(self.pixel_to_normalised(border), axis=1)))
 
     def fold_radius(self) -> float:
         """Give the normalised radius where r * (1 + k1 r^2 + k2 r^4 + k3 r^6) stops growing."""
