@@ -110,10 +110,31 @@ def sample_linear(
     (M, S) float64 ndarray
         NaN where a sample falls outside the image.
     """
-    h, w = image.shape[:2]
     s_px = np.atleast_2d(s_px)  # (1, S) or (M, S)
-    x = centre_uv_px[:, 0:1] + s_px * normal[:, 0:1]
-    y = centre_uv_px[:, 1:2] + s_px * normal[:, 1:2]
+    out = np.empty((len(centre_uv_px), s_px.shape[1]))
+    # Blocks of rows whose dozen temporaries stay in the core's cache: twice as quick as
+    # the whole batch at once, element for element the same arithmetic.
+    for i in range(0, len(out), _BLOCK_ROWS):
+        rows = slice(i, i + _BLOCK_ROWS)
+        s_rows = s_px if len(s_px) == 1 else s_px[rows]
+        _sample_linear_rows(image, centre_uv_px[rows], normal[rows], s_rows, lut, out[rows])
+    return out
+
+
+_BLOCK_ROWS = 512  # profile rows per block of sample_linear (about 100 kB per temporary)
+
+
+def _sample_linear_rows(
+    image: np.ndarray, centre_uv_px: np.ndarray, normal: np.ndarray, s_px: np.ndarray,
+    lut: np.ndarray, out: np.ndarray,
+) -> None:  # fmt: skip
+    """Write :func:`sample_linear`'s intensities of a block of rows into ``out`` (M, S);
+    ``s_px`` is (1, S) or (M, S)."""
+    h, w = image.shape[:2]
+    x = normal[:, 0:1] * s_px
+    x += centre_uv_px[:, 0:1]
+    y = normal[:, 1:2] * s_px
+    y += centre_uv_px[:, 1:2]
     # A profile's samples lie between its ends (s ascends along it): only profiles with
     # an end outside the image can have samples outside it.
     ends_x, ends_y = x[:, [0, -1]], y[:, [0, -1]]
@@ -124,22 +145,35 @@ def sample_linear(
     x0 = np.minimum(x.astype(np.intp), w - 2)
     y0 = np.minimum(y.astype(np.intp), h - 2)
     if len(cut):
-        x0[cut] = np.clip(np.floor(x[cut]), 0, w - 2).astype(np.intp)
-        y0[cut] = np.clip(np.floor(y[cut]), 0, h - 2).astype(np.intp)
-    fx, fy = x - x0, y - y0
-    # Flat indices: one gather per neighbour, several times quicker than image[y, x].
-    flat = image.reshape(-1)
-    i00 = y0 * w + x0
-    v00 = lut[flat[i00]]
-    v01 = lut[flat[i00 + 1]]
-    v10 = lut[flat[i00 + w]]
-    v11 = lut[flat[i00 + (w + 1)]]
-    out = (v00 * (1 - fx) + v01 * fx) * (1 - fy) + (v10 * (1 - fx) + v11 * fx) * fy
-    if len(cut):
         xc, yc = x[cut], y[cut]
         outside = ~((xc >= 0) & (yc >= 0) & (xc <= w - 1) & (yc <= h - 1))
-        out[cut] = np.where(outside, np.nan, out[cut])
-    return out
+        x0[cut] = np.clip(np.floor(xc), 0, w - 2).astype(np.intp)
+        y0[cut] = np.clip(np.floor(yc), 0, h - 2).astype(np.intp)
+    fx = np.subtract(x, x0, out=x)
+    fy = np.subtract(y, y0, out=y)
+    # Flat indices: one gather per neighbour, several times quicker than image[y, x].
+    flat = image.reshape(-1)
+    i00 = y0
+    i00 *= w
+    i00 += x0
+    index = x0  # reused for the other three neighbours' indices
+    # (v00 (1 - fx) + v01 fx) (1 - fy) + (v10 (1 - fx) + v11 fx) fy, in that order.
+    value = lut.take(flat.take(i00))
+    gx = 1.0 - fx
+    top = np.multiply(value, gx, out=out)
+    lut.take(flat.take(np.add(i00, 1, out=index)), out=value)
+    tmp = value * fx
+    top += tmp
+    lut.take(flat.take(np.add(i00, w, out=index)), out=value)
+    bottom = np.multiply(value, gx, out=gx)
+    lut.take(flat.take(np.add(i00, w + 1, out=index)), out=value)
+    np.multiply(value, fx, out=tmp)
+    bottom += tmp
+    top *= np.subtract(1.0, fy, out=tmp)
+    bottom *= fy
+    top += bottom
+    if len(cut):
+        top[cut] = np.where(outside, np.nan, top[cut])
 
 
 @dataclass(frozen=True)
@@ -158,13 +192,28 @@ class _Step:
         """Give the step at ``centre`` (M, 1) of blur ``sigma`` (M, 1) at ``s`` (M, W),
         times the samples' weights ``w`` (M, W, 0 or 1), its value and density both: the
         moved steps of :meth:`shifted` are then weighted too."""
-        off = s - centre
-        u = off / sigma
-        phi = 0.5 * (1.0 + erf(off / (np.sqrt(2.0) * sigma)))
+        # The same operations in the same order as 0.5 * (1 + erf(off / (sqrt 2 sigma)))
+        # and so on, but in place: on these blocks the temporaries cost a third as much
+        # as erf and exp themselves.
+        u = s - centre
+        phi = u / (np.sqrt(2.0) * sigma)
+        erf(phi, out=phi)
+        phi += 1.0
+        phi *= 0.5
+        phi *= w
+        u /= sigma
         u2 = u * u
-        terms = (0.5 * u, (u2 - 1.0) / 6.0, (u2 - 3.0) * u / 24.0)
-        pdf = np.exp(-0.5 * u2) * (1.0 / np.sqrt(2.0 * np.pi))
-        return cls(phi * w, pdf * w, u, terms)
+        t1 = 0.5 * u
+        t2 = u2 - 1.0
+        t2 /= 6.0
+        t3 = u2 - 3.0
+        t3 *= u
+        t3 /= 24.0
+        pdf = np.multiply(u2, -0.5, out=u2)
+        np.exp(pdf, out=pdf)
+        pdf *= 1.0 / np.sqrt(2.0 * np.pi)
+        pdf *= w
+        return cls(phi, pdf, u, (t1, t2, t3))
 
     def shifted(self, a: np.ndarray) -> np.ndarray:
         """Give the step at ``u - a`` for small ``a`` ((M, 1) or (M, W), below 0.06).
@@ -234,10 +283,11 @@ class _Profiles:
 
 
 def _residual(
-    data: _Profiles, p: np.ndarray, q: np.ndarray | None
+    data: _Profiles, p: np.ndarray, q: np.ndarray | None, out: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Give the weighted residuals (M, W) of ``data`` after the linear least-squares
-    levels (M, P) on the model's basis, and those levels.
+    levels (M, P) on the model's basis, and those levels; the residuals in ``out`` (M, W)
+    when given.
 
     The basis comes from the edges' weighted steps ``p``, ``q`` (M, W): this facet and
     beyond (1 - p, p; P = 2, a step), or this facet, the gap and the next facet
@@ -253,7 +303,8 @@ def _residual(
         normal[:, 0, 1] = normal[:, 1, 0] = sp - spp
         normal[:, 1, 1] = spp + 1e-9
         coef = _solve_spd(normal, np.stack([syw - spy, spy], axis=1))
-        return coef[:, 0:1] * w + (coef[:, 1:2] - coef[:, 0:1]) * p - yw, coef
+        c0, c1 = coef[:, 0:1], coef[:, 1:2]
+        return _combine(out, c0, w, c1 - c0, p, None, None, yw), coef
     sq, sqq, spq, sqy = _dot(q, w), _dot(q, q), _dot(p, q), _dot(q, yw)
     normal = np.empty((len(p), 3, 3))
     normal[:, 0, 0] = sw - 2.0 * sp + spp + 1e-9
@@ -264,7 +315,24 @@ def _residual(
     normal[:, 2, 2] = sqq + 1e-9
     coef = _solve_spd(normal, np.stack([syw - spy, spy - sqy, sqy], axis=1))
     c0, c1, c2 = coef[:, 0:1], coef[:, 1:2], coef[:, 2:3]
-    return c0 * w + (c1 - c0) * p + (c2 - c1) * q - yw, coef
+    return _combine(out, c0, w, c1 - c0, p, c2 - c1, q, yw), coef
+
+
+def _combine(
+    out: np.ndarray | None, a: np.ndarray, w: np.ndarray, b: np.ndarray, p: np.ndarray,
+    c: np.ndarray | None, q: np.ndarray | None, yw: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """Give ``a w + b p + c q - yw`` (M, W) for coefficients (M, 1), summed left to right
+    as that expression is, with one temporary; in ``out`` when given (the Jacobian's
+    rows, without a copy)."""
+    out = np.multiply(a, w, out=out)
+    tmp = b * p
+    out += tmp
+    if q is not None:
+        np.multiply(c, q, out=tmp)
+        out += tmp
+    out -= yw
+    return out
 
 
 def _residuals(
@@ -291,7 +359,9 @@ def _residuals(
     moved.append((near.shifted(near.u * shrink), far.shifted(far.u * shrink) if two else None))
     jac = np.empty((r0.shape[0], theta.shape[1], r0.shape[1]))
     for k, (phi1, phi2) in enumerate(moved):
-        jac[:, k] = (_residual(data, phi1, phi2)[0] - r0) / step
+        row = _residual(data, phi1, phi2, out=jac[:, k])[0]
+        row -= r0
+        row /= step
     return r0, jac
 
 
