@@ -314,19 +314,23 @@ def _empty(k: int) -> Prediction:
 
 
 def edge_points_world(design: TroughDesign, per_edge: int = 12) -> np.ndarray:
-    """Give points along every facet edge (the chamfer model), shape (M, 3)."""
+    """Give points along every facet edge (the chamfer model), shape (M, 3).
+
+    Facet by facet (rows, then columns): its two edges along the axis (x = x0, x1), then
+    its two across it (y = y0, y1), ``per_edge`` points on each.
+    """
     t = np.linspace(0.0, 1.0, per_edge)
-    out = []
-    for r in range(design.n_rows):
-        x0, x1 = design.x_edges_m[r]
-        xs = x0 + t * (x1 - x0)
-        for c in range(design.n_cols):
-            y0, y1 = design.y_edges_m[c]
-            ys = y0 + t * (y1 - y0)
-            for x in (x0, x1):
-                out.append(
-                    np.stack([np.full_like(ys, x), ys, np.full_like(ys, design.surface_z(x))], 1)
-                )
-            for y in (y0, y1):
-                out.append(np.stack([xs, np.full_like(xs, y), design.surface_z(xs)], 1))
-    return np.concatenate(out)
+    x_ends, y_ends = design.x_edges_m, design.y_edges_m  # (R, 2), (C, 2)
+    xs = x_ends[:, :1] + t * (x_ends[:, 1:] - x_ends[:, :1])  # (R, P)
+    ys = y_ends[:, :1] + t * (y_ends[:, 1:] - y_ends[:, :1])  # (C, P)
+    n_r, n_c = len(x_ends), len(y_ends)
+    out = np.empty((n_r, n_c, 4, per_edge, 3))
+    # Along the axis: x and its height fixed, y running.
+    out[:, :, :2, :, 0] = x_ends[:, None, :, None]
+    out[:, :, :2, :, 1] = ys[None, :, None, :]
+    out[:, :, :2, :, 2] = design.surface_z(x_ends)[:, None, :, None]
+    # Across it: x running with the parabola, y fixed.
+    out[:, :, 2:, :, 0] = xs[:, None, None, :]
+    out[:, :, 2:, :, 1] = y_ends[None, :, :, None]
+    out[:, :, 2:, :, 2] = design.surface_z(xs)[:, None, None, :]
+    return out.reshape(-1, 3)

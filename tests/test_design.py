@@ -9,6 +9,7 @@ import pytest
 
 from recon.checks import InputError
 from recon.design import design_from_toml, design_to_toml, load_design, preset_names
+from recon.predict import edge_points_world
 
 GOOD = """
 name = "t"
@@ -97,3 +98,18 @@ def test_bad_toml_and_missing_file(tmp_path):
         design_from_toml("focal_length = = 2", "x.toml")
     with pytest.raises(InputError, match="trough design not found"):
         load_design(tmp_path / "missing.toml")
+
+
+def test_edge_points_world_walk_every_facet_edge_in_order():
+    d = load_design("et150")
+    t = np.linspace(0.0, 1.0, 5)
+    expected = []  # facet by facet: the edges at x0, x1 (y running), then at y0, y1
+    for x0, x1 in d.x_edges_m:
+        xs = x0 + t * (x1 - x0)
+        for y0, y1 in d.y_edges_m:
+            ys = y0 + t * (y1 - y0)
+            for x in (x0, x1):
+                expected.append(np.stack([np.full(5, x), ys, np.full(5, d.surface_z(x))], 1))
+            for y in (y0, y1):
+                expected.append(np.stack([xs, np.full(5, y), d.surface_z(xs)], 1))
+    assert np.array_equal(edge_points_world(d, 5), np.concatenate(expected))
