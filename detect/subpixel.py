@@ -91,9 +91,19 @@ def sample_profiles(
 def _line_map(centre: np.ndarray, normal: np.ndarray, s_px: np.ndarray) -> np.ndarray:
     """Give one coordinate of ``centre + s * normal`` for centres and normals (M,) and
     ``s_px`` (S,), shape (M, S) float32, summed in float64 and rounded once."""
-    out = np.multiply.outer(normal, s_px)
-    out += centre[:, None]
-    return out.astype(np.float32)
+    out = np.empty((len(centre), len(s_px)), np.float32)
+    block = np.empty((min(_MAP_BLOCK_ROWS, len(centre)), len(s_px)))
+    # In blocks of rows: the float64 sums stay in cache until they are rounded.
+    for i in range(0, len(centre), _MAP_BLOCK_ROWS):
+        rows = slice(i, i + _MAP_BLOCK_ROWS)
+        sums = block[: len(centre[rows])]
+        np.multiply.outer(normal[rows], s_px, out=sums)
+        sums += centre[rows, None]
+        out[rows] = sums
+    return out
+
+
+_MAP_BLOCK_ROWS = 512  # profile rows per block of _line_map (about 400 kB of float64)
 
 
 def _smooth(profiles: np.ndarray, width: int) -> np.ndarray:
@@ -105,12 +115,15 @@ def _smooth(profiles: np.ndarray, width: int) -> np.ndarray:
     m, n = profiles.shape
     before = width - 1 - left + 1
     # Padded, widened and summed in one buffer: the same sums as np.pad then np.cumsum.
-    csum = np.zeros((m, n + before + left))
-    csum[:, before : before + n] = profiles
-    np.cumsum(csum, axis=1, out=csum)
-    out = csum[:, width:] - csum[:, :-width]
+    # The buffer holds the profiles as columns, so the running sum adds whole rows of
+    # it at a time (vectorised across profiles) instead of running along each profile,
+    # in the same order: the same sums, in half the time.
+    csum = np.zeros((n + before + left, m))
+    csum[before : before + n] = profiles.T
+    np.cumsum(csum, axis=0, out=csum)
+    out = csum[width:] - csum[:-width]
     out /= width
-    return out
+    return np.ascontiguousarray(out.T)
 
 
 def measure_gap_lines(
