@@ -224,8 +224,8 @@ def _clear_reach_px(
     near = np.where(np.abs(rel) <= 1.0, np.nan_to_num(grad), 0.0)
     main = near[np.arange(len(near)), np.argmax(np.abs(near), axis=1)]
     with np.errstate(invalid="ignore"):
-        centre = np.nanmedian(grad, axis=1, keepdims=True)
-        noise = 1.4826 * np.nanmedian(np.abs(grad - centre), axis=1)
+        centre = _nanmedian_rows(grad)[:, None]
+        noise = 1.4826 * _nanmedian_rows(np.abs(grad - centre))
         floor = np.maximum(share * np.abs(main), noise_z * np.nan_to_num(noise))
         back = (
             (rel > 1.0)
