@@ -192,15 +192,11 @@ class _Step:
         """Give the step at ``centre`` (M, 1) of blur ``sigma`` (M, 1) at ``s`` (M, W),
         times the samples' weights ``w`` (M, W, 0 or 1), its value and density both: the
         moved steps of :meth:`shifted` are then weighted too."""
-        # The same operations in the same order as 0.5 * (1 + erf(off / (sqrt 2 sigma)))
-        # and so on, but in place: on these blocks the temporaries cost a third as much
-        # as erf and exp themselves.
+        # The same operations in the same order as u = (s - centre) / sigma and so on,
+        # but in place: on these blocks the temporaries cost a third as much as erf and
+        # exp themselves.
         u = s - centre
-        phi = u / (np.sqrt(2.0) * sigma)
-        erf(phi, out=phi)
-        phi += 1.0
-        phi *= 0.5
-        phi *= w
+        phi = _step_value(u, sigma, w)
         u /= sigma
         u2 = u * u
         t1 = 0.5 * u
@@ -234,6 +230,17 @@ class _Step:
         out *= a
         out *= self.pdf
         return np.subtract(self.phi, out, out=out)
+
+
+def _step_value(off: np.ndarray, sigma: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Give the blurred unit step ``0.5 (1 + erf(off / (sqrt 2 sigma)))`` times the weights
+    ``w`` (M, W), at distances ``off`` (M, W) from its centre, for blurs (M, 1)."""
+    phi = off / (np.sqrt(2.0) * sigma)
+    erf(phi, out=phi)
+    phi += 1.0
+    phi *= 0.5
+    phi *= w
+    return phi
 
 
 def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -282,12 +289,19 @@ class _Profiles:
         return cls(w, yw, _dot(w, w), _dot(yw, w))
 
 
+def _step_sums(data: _Profiles, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Give the sums over each row of a weighted step ``p`` (M, W) times the weights,
+    itself and the weighted intensities, (M,) each: its share of the normal equations."""
+    return _dot(p, data.w), _dot(p, p), _dot(p, data.yw)
+
+
 def _residual(
-    data: _Profiles, p: np.ndarray, q: np.ndarray | None, out: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
+    data: _Profiles, p: np.ndarray, q: np.ndarray | None, out: np.ndarray | None = None,
+    p_sums: tuple | None = None, q_sums: tuple | None = None,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Give the weighted residuals (M, W) of ``data`` after the linear least-squares
     levels (M, P) on the model's basis, and those levels; the residuals in ``out`` (M, W)
-    when given.
+    when given, and ``p_sums``, ``q_sums`` the steps' :func:`_step_sums` when known.
 
     The basis comes from the edges' weighted steps ``p``, ``q`` (M, W): this facet and
     beyond (1 - p, p; P = 2, a step), or this facet, the gap and the next facet
@@ -296,7 +310,7 @@ def _residual(
     matmul on the basis, the same to 1e-13.
     """
     w, yw, sw, syw = data.w, data.yw, data.sum_w, data.sum_yw
-    sp, spp, spy = _dot(p, w), _dot(p, p), _dot(p, yw)
+    sp, spp, spy = _step_sums(data, p) if p_sums is None else p_sums
     if q is None:
         normal = np.empty((len(p), 2, 2))
         normal[:, 0, 0] = sw - 2.0 * sp + spp + 1e-9
@@ -305,7 +319,8 @@ def _residual(
         coef = _solve_spd(normal, np.stack([syw - spy, spy], axis=1))
         c0, c1 = coef[:, 0:1], coef[:, 1:2]
         return _combine(out, c0, w, c1 - c0, p, None, None, yw), coef
-    sq, sqq, spq, sqy = _dot(q, w), _dot(q, q), _dot(p, q), _dot(q, yw)
+    sq, sqq, sqy = _step_sums(data, q) if q_sums is None else q_sums
+    spq = _dot(p, q)
     normal = np.empty((len(p), 3, 3))
     normal[:, 0, 0] = sw - 2.0 * sp + spp + 1e-9
     normal[:, 0, 1] = normal[:, 1, 0] = sp - sq - spp + spq
@@ -348,18 +363,26 @@ def _residuals(
     sigma = np.exp(theta[:, -1])[:, None]
     near = _Step.at(s, theta[:, 0:1], sigma, data.w)
     far = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma, data.w) if two else None
-    r0, _ = _residual(data, near.phi, far.phi if two else None)
-    # The edge moves both steps; the width moves the far one; the blur scales u.
+    near_sums = _step_sums(data, near.phi)
+    r0, _ = _residual(
+        data, near.phi, far.phi if two else None, p_sums=near_sums,
+        q_sums=_step_sums(data, far.phi) if two else None,
+    )  # fmt: skip
+    # The edge moves both steps; the width moves the far one; the blur scales u. The
+    # width's move and the edge's share the moved far step, and the width's keeps the
+    # near one: their sums are taken once.
     a_edge = step / sigma
     shrink = 1.0 - np.exp(-step)
     far_moved = far.shifted(a_edge) if two else None
-    moved = [(near.shifted(a_edge), far_moved)]
+    far_moved_sums = _step_sums(data, far_moved) if two else None
+    moved = [(near.shifted(a_edge), far_moved, None, far_moved_sums)]
     if two:
-        moved.append((near.phi, far_moved))
-    moved.append((near.shifted(near.u * shrink), far.shifted(far.u * shrink) if two else None))
+        moved.append((near.phi, far_moved, near_sums, far_moved_sums))
+    far_blurred = far.shifted(far.u * shrink) if two else None
+    moved.append((near.shifted(near.u * shrink), far_blurred, None, None))
     jac = np.empty((r0.shape[0], theta.shape[1], r0.shape[1]))
-    for k, (phi1, phi2) in enumerate(moved):
-        row = _residual(data, phi1, phi2, out=jac[:, k])[0]
+    for k, (phi1, phi2, sums1, sums2) in enumerate(moved):
+        row = _residual(data, phi1, phi2, jac[:, k], sums1, sums2)[0]
         row -= r0
         row /= step
     return r0, jac
@@ -497,8 +520,8 @@ def fit_window_profiles(
         if two:
             theta[:, 1] = np.maximum(theta[:, 1], 0.1)
     sigma = np.exp(theta[:, -1])[:, None]
-    phi1 = _Step.at(s, theta[:, 0:1], sigma, w).phi
-    phi2 = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma, w).phi if two else None
+    phi1 = _step_value(s - theta[:, 0:1], sigma, w)
+    phi2 = _step_value(s - (theta[:, 0:1] + theta[:, 1:2]), sigma, w) if two else None
     r, levels = _residual(data, phi1, phi2)
     n = np.maximum(w.sum(axis=1), 1.0)
     rms = np.sqrt((r**2).sum(axis=1) / n)
