@@ -100,11 +100,14 @@ def _corner_in(
     if binary[probe[1], probe[0]] == 0:
         binary = 255 - binary
     binary = cv2.morphologyEx(binary, cv2.MORPH_OPEN, kernel)
-    _, labels = cv2.connectedComponents(binary, connectivity=4)
-    label = labels[probe[1], probe[0]]
-    if label == 0:
+    if binary[probe[1], probe[0]] == 0:
         return None
-    blob = (labels == label).astype(np.uint8)
+    # The 4-connected blob holding the probe: a flood fill from it marks the same pixels
+    # as labelling every component and picking the probe's, at a tenth of the cost.
+    mask = np.zeros((size + 2, size + 2), np.uint8)
+    flags = 4 | cv2.FLOODFILL_MASK_ONLY | (1 << 8)
+    cv2.floodFill(binary, mask, (int(probe[0]), int(probe[1])), 0, 0, 0, flags)
+    blob = mask[1:-1, 1:-1]
     contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return None
