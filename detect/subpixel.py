@@ -176,11 +176,16 @@ def measure_gap_lines(
         ref_r = _window_median(values, right)
         ref = np.where(rel < 0, ref_l[:, None], ref_r[:, None])
         window = (np.abs(rel) <= half[:, None]) & in_band
-        # fmax, not clip: a missing sample (NaN) has no deficit.
-        deficit = np.fmax(dark[:, None] * (ref - values), 0.0) * window
+        # fmax, not clip: a missing sample (NaN) has no deficit. (In place: the same
+        # operations as fmax(dark (ref - values), 0) window.)
+        np.subtract(ref, values, out=ref)
+        deficit = dark[:, None] * ref
+        np.fmax(deficit, 0.0, out=deficit)
+        deficit *= window
         area = deficit.sum(axis=1)
-        centre = np.where(area > 0, (deficit * s).sum(axis=1) / np.maximum(area, 1e-9), centre)
         contrast = deficit.max(axis=1)
+        deficit *= s
+        centre = np.where(area > 0, deficit.sum(axis=1) / np.maximum(area, 1e-9), centre)
     valid = (
         np.isfinite(contrast) & (area > 0) & (np.abs(centre - centre_pred) <= search_px) & ~missing
     )
