@@ -296,12 +296,21 @@ def _step_sums(data: _Profiles, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
 
 
 def _residual(
-    data: _Profiles, p: np.ndarray, q: np.ndarray | None, out: np.ndarray | None = None,
-    p_sums: tuple | None = None, q_sums: tuple | None = None,
-) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    data: _Profiles, p: np.ndarray, q: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
     """Give the weighted residuals (M, W) of ``data`` after the linear least-squares
-    levels (M, P) on the model's basis, and those levels; the residuals in ``out`` (M, W)
-    when given, and ``p_sums``, ``q_sums`` the steps' :func:`_step_sums` when known.
+    levels (M, P) on the model's basis (see :func:`_level_system`), and those levels."""
+    coef = _solve_spd(*_level_system(data, p, q))
+    return _residual_at(data, coef, p, q), coef
+
+
+def _level_system(
+    data: _Profiles, p: np.ndarray, q: np.ndarray | None, p_sums: tuple | None = None,
+    q_sums: tuple | None = None,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Give the normal equations (M, P, P) and right-hand sides (M, P) of the levels of
+    ``data`` on the model's basis; ``p_sums``, ``q_sums`` the steps' :func:`_step_sums`
+    when known.
 
     The basis comes from the edges' weighted steps ``p``, ``q`` (M, W): this facet and
     beyond (1 - p, p; P = 2, a step), or this facet, the gap and the next facet
@@ -309,16 +318,14 @@ def _residual(
     products (a weight of 0 or 1 is its own square): a third of the cost of a batched
     matmul on the basis, the same to 1e-13.
     """
-    w, yw, sw, syw = data.w, data.yw, data.sum_w, data.sum_yw
+    sw, syw = data.sum_w, data.sum_yw
     sp, spp, spy = _step_sums(data, p) if p_sums is None else p_sums
     if q is None:
         normal = np.empty((len(p), 2, 2))
         normal[:, 0, 0] = sw - 2.0 * sp + spp + 1e-9
         normal[:, 0, 1] = normal[:, 1, 0] = sp - spp
         normal[:, 1, 1] = spp + 1e-9
-        coef = _solve_spd(normal, np.stack([syw - spy, spy], axis=1))
-        c0, c1 = coef[:, 0:1], coef[:, 1:2]
-        return _combine(out, c0, w, c1 - c0, p, None, None, yw), coef
+        return normal, np.stack([syw - spy, spy], axis=1)
     sq, sqq, sqy = _step_sums(data, q) if q_sums is None else q_sums
     spq = _dot(p, q)
     normal = np.empty((len(p), 3, 3))
@@ -328,9 +335,21 @@ def _residual(
     normal[:, 1, 1] = spp - 2.0 * spq + sqq + 1e-9
     normal[:, 1, 2] = normal[:, 2, 1] = spq - sqq
     normal[:, 2, 2] = sqq + 1e-9
-    coef = _solve_spd(normal, np.stack([syw - spy, spy - sqy, sqy], axis=1))
+    return normal, np.stack([syw - spy, spy - sqy, sqy], axis=1)
+
+
+def _residual_at(
+    data: _Profiles, coef: np.ndarray, p: np.ndarray, q: np.ndarray | None,
+    out: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
+    """Give the weighted residuals (M, W) of ``data`` at the levels ``coef`` (M, P) on the
+    basis of the steps ``p``, ``q`` (see :func:`_level_system`); in ``out`` when given."""
+    w, yw = data.w, data.yw
+    if q is None:
+        c0, c1 = coef[:, 0:1], coef[:, 1:2]
+        return _combine(out, c0, w, c1 - c0, p, None, None, yw)
     c0, c1, c2 = coef[:, 0:1], coef[:, 1:2], coef[:, 2:3]
-    return _combine(out, c0, w, c1 - c0, p, c2 - c1, q, yw), coef
+    return _combine(out, c0, w, c1 - c0, p, c2 - c1, q, yw)
 
 
 def _combine(
@@ -364,10 +383,7 @@ def _residuals(
     near = _Step.at(s, theta[:, 0:1], sigma, data.w)
     far = _Step.at(s, theta[:, 0:1] + theta[:, 1:2], sigma, data.w) if two else None
     near_sums = _step_sums(data, near.phi)
-    r0, _ = _residual(
-        data, near.phi, far.phi if two else None, p_sums=near_sums,
-        q_sums=_step_sums(data, far.phi) if two else None,
-    )  # fmt: skip
+    far_sums = _step_sums(data, far.phi) if two else None
     # The edge moves both steps; the width moves the far one; the blur scales u. The
     # width's move and the edge's share the moved far step, and the width's keeps the
     # near one: their sums are taken once.
@@ -375,14 +391,24 @@ def _residuals(
     shrink = 1.0 - np.exp(-step)
     far_moved = far.shifted(a_edge) if two else None
     far_moved_sums = _step_sums(data, far_moved) if two else None
-    moved = [(near.shifted(a_edge), far_moved, None, far_moved_sums)]
+    bases = [
+        (near.phi, far.phi if two else None, near_sums, far_sums),
+        (near.shifted(a_edge), far_moved, None, far_moved_sums),
+    ]
     if two:
-        moved.append((near.phi, far_moved, near_sums, far_moved_sums))
+        bases.append((near.phi, far_moved, near_sums, far_moved_sums))
     far_blurred = far.shifted(far.u * shrink) if two else None
-    moved.append((near.shifted(near.u * shrink), far_blurred, None, None))
+    bases.append((near.shifted(near.u * shrink), far_blurred, None, None))
+    # The levels of all of them in one solve: row by row the same arithmetic as one
+    # solve each, with a quarter of the calls.
+    systems = [_level_system(data, *basis) for basis in bases]
+    normal = np.concatenate([a for a, _ in systems])
+    rhs = np.concatenate([b for _, b in systems])
+    coefs = _solve_spd(normal, rhs).reshape(len(bases), len(theta), -1)
+    r0 = _residual_at(data, coefs[0], bases[0][0], bases[0][1])
     jac = np.empty((r0.shape[0], theta.shape[1], r0.shape[1]))
-    for k, (phi1, phi2, sums1, sums2) in enumerate(moved):
-        row = _residual(data, phi1, phi2, jac[:, k], sums1, sums2)[0]
+    for k, (phi1, phi2, _, _) in enumerate(bases[1:]):
+        row = _residual_at(data, coefs[k + 1], phi1, phi2, jac[:, k])
         row -= r0
         row /= step
     return r0, jac
