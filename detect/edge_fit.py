@@ -373,7 +373,7 @@ def _residuals(
     data: _Profiles, s: np.ndarray, theta: np.ndarray, two: bool, step: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Give the residuals (M, W) at ``theta`` (M, T) and their forward differences along
-    each parameter, (M, T, W), for moves of ``step``.
+    each parameter, (T, M, W), for moves of ``step``.
 
     theta holds (edge, log sigma) for a step, (edge, width, log sigma) for a gap; ``s``
     (M, W) holds the samples' positions. The steps at the moved parameters come from the
@@ -406,9 +406,11 @@ def _residuals(
     rhs = np.concatenate([b for _, b in systems])
     coefs = _solve_spd(normal, rhs).reshape(len(bases), len(theta), -1)
     r0 = _residual_at(data, coefs[0], bases[0][0], bases[0][1])
-    jac = np.empty((r0.shape[0], theta.shape[1], r0.shape[1]))
+    # Parameter first: each parameter's differences are one contiguous block, which the
+    # element-wise arithmetic runs through as one line instead of M short rows.
+    jac = np.empty((theta.shape[1], *r0.shape))
     for k, (phi1, phi2, _, _) in enumerate(bases[1:]):
-        row = _residual_at(data, coefs[k + 1], phi1, phi2, jac[:, k])
+        row = _residual_at(data, coefs[k + 1], phi1, phi2, jac[k])
         row -= r0
         row /= step
     return r0, jac
@@ -416,14 +418,14 @@ def _residuals(
 
 def _normal_equations(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Give Gauss-Newton's J^T J (M, T, T, damped by 1e-9) and J^T r (M, T) of the
-    Jacobians ``jac`` (M, T, W) and residuals ``r`` (M, W), from row-wise dot products."""
-    m, t = jac.shape[:2]
+    Jacobians ``jac`` (T, M, W) and residuals ``r`` (M, W), from row-wise dot products."""
+    t, m = jac.shape[:2]
     jtj = np.empty((m, t, t))
     for i in range(t):
         for j in range(i + 1):
-            jtj[:, i, j] = jtj[:, j, i] = _dot(jac[:, i], jac[:, j])
+            jtj[:, i, j] = jtj[:, j, i] = _dot(jac[i], jac[j])
     jtj += 1e-9 * np.eye(t)
-    return jtj, np.stack([_dot(jac[:, i], r) for i in range(t)], axis=1)
+    return jtj, np.stack([_dot(jac[i], r) for i in range(t)], axis=1)
 
 
 @dataclass(frozen=True)
