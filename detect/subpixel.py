@@ -117,8 +117,8 @@ def _smooth(profiles: np.ndarray, width: int) -> np.ndarray:
     # Padded, widened and summed in one buffer: the same sums as np.pad then np.cumsum.
     # The buffer holds the profiles as columns, so the running sum adds whole rows of
     # it at a time (vectorised across profiles) instead of running along each profile,
-    # in the same order: the same sums, in 40 % of the time (np.cumsum along the rows
-    # takes twice as long as this loop). The rows before ``before`` stay zero.
+    # in the same order: the same sums, in 40 % of the time (np.cumsum down the buffer's
+    # first axis takes twice as long as this loop). The rows before ``before`` stay zero.
     csum = np.zeros((n + before + left, m))
     csum[before : before + n] = profiles.T
     for i in range(before, len(csum)):
