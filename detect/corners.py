@@ -10,7 +10,7 @@ model has no single corner to converge on.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -28,6 +28,7 @@ from detect.subpixel import (
     measure_steps,
     sample_profiles,
 )
+from detect.two_tone import TwoToneConfig, two_tone_edges
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,7 @@ class CornerConfig:
 
     profile: ProfileConfig = field(default_factory=ProfileConfig)
     edge_fit: EdgeFitConfig = field(default_factory=EdgeFitConfig)
+    two_tone: TwoToneConfig = field(default_factory=TwoToneConfig)
     # Of an edge's profiles, for the edge to count: a gap lit between its facets' levels
     # may show for only its first 40 % from the corner (orbit's outer rim; 0.5 lost 1.3 %
     # of its corners, and no wrong one came in at 0.3).
@@ -131,9 +133,15 @@ def measure_edges(
     search_px: float,
     config: ProfileConfig,
     fit_config: EdgeFitConfig | None = None,
+    two_tone: TwoToneConfig | None = None,
 ) -> EdgeOffsets:
-    """Give the edge offsets at every sample point of ``query``, shape (N, 2, K)."""
+    """Give the edge offsets at every sample point of ``query``, shape (N, 2, K).
+
+    Narrow gaps are fitted with one level between the facets, or two (detect.two_tone)
+    where that explains an edge's profiles clearly better.
+    """
     fit_config = fit_config or EdgeFitConfig()
+    two_tone = two_tone or TwoToneConfig()
     shape = query.gap_px.shape
     centres = query.edge_uv_px.reshape(-1, 2)
     normals = query.edge_normal.reshape(-1, 2)
@@ -168,6 +176,17 @@ def measure_edges(
                 sample_linear, image, centres[narrow], normals[narrow], sf[window.index], lut
             )
             fit = fit_window_profiles(lin, sf, window, start, start + g, fit_config)
+            # A gap in two tones (a dark line beside a lit band) is fitted again so, edge
+            # by edge (the K profiles of one edge are consecutive).
+            k = shape[-1]
+            edge_id = (np.arange(len(gaps)) // k)[narrow]
+            taken, dropped, edge = two_tone_edges(
+                lin, window.inside, sf[window.index], start, start + g, fit.edge_px, fit.rms,
+                fit.ok, edge_id, two_tone,
+            )  # fmt: skip
+            fit = replace(
+                fit, edge_px=np.where(taken, edge, fit.edge_px), ok=(fit.ok | taken) & ~dropped
+            )
             offset[narrow] = np.where(fit.ok, fit.edge_px, res.offset_px)
             rescued = ~res.valid & fit.ok & (np.abs(fit.edge_px) <= search_px)
             valid[narrow] |= rescued
@@ -345,7 +364,7 @@ def refine_corners(
         Image noise, grey levels (sets the contrast a real edge must have).
     """
     n = len(query)
-    meas = measure_edges(image, query, search_px, config.profile, config.edge_fit)
+    meas = measure_edges(image, query, search_px, config.profile, config.edge_fit, config.two_tone)
     k = query.gap_px.shape[2]
     contrast_ok = meas.contrast >= config.min_contrast_sigma * noise_sigma
     ok = meas.valid & contrast_ok
