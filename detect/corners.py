@@ -21,6 +21,7 @@ from detect.edge_fit import (
     linear_lut,
     sample_linear,
 )
+from detect.edge_line import EdgeLineConfig, line_candidates, line_side_edges, turns_near
 from detect.subpixel import (
     EdgeOffsets,
     ProfileConfig,
@@ -79,6 +80,7 @@ class CornerConfig:
     profile: ProfileConfig = field(default_factory=ProfileConfig)
     edge_fit: EdgeFitConfig = field(default_factory=EdgeFitConfig)
     two_tone: TwoToneConfig = field(default_factory=TwoToneConfig)
+    edge_line: EdgeLineConfig = field(default_factory=EdgeLineConfig)
     # Of an edge's profiles, for the edge to count: a gap lit between its facets' levels
     # may show for only its first 40 % from the corner (orbit's outer rim; 0.5 lost 1.3 %
     # of its corners, and no wrong one came in at 0.3).
@@ -134,14 +136,17 @@ def measure_edges(
     config: ProfileConfig,
     fit_config: EdgeFitConfig | None = None,
     two_tone: TwoToneConfig | None = None,
+    edge_line: EdgeLineConfig | None = None,
 ) -> EdgeOffsets:
     """Give the edge offsets at every sample point of ``query``, shape (N, 2, K).
 
     Narrow gaps are fitted with one level between the facets, or two (detect.two_tone)
-    where that explains an edge's profiles clearly better.
+    where that explains an edge's profiles clearly better; other edges as a blurred step,
+    or as a side of a thin line along them (detect.edge_line).
     """
     fit_config = fit_config or EdgeFitConfig()
     two_tone = two_tone or TwoToneConfig()
+    edge_line = edge_line or EdgeLineConfig()
     shape = query.gap_px.shape
     centres = query.edge_uv_px.reshape(-1, 2)
     normals = query.edge_normal.reshape(-1, 2)
@@ -212,7 +217,30 @@ def measure_edges(
                 sample_linear, image, centres[step], normals[step], sf[window.index], lut
             )
             fit = fit_window_profiles(lin, sf, window, res.offset_px, None, fit_config)
-            offset[step] = np.where(fit.ok, fit.edge_px, res.offset_px)
+            edges = np.where(fit.ok, fit.edge_px, res.offset_px)
+            ok = fit.ok
+            # An edge with a thin line along it (a shaded strip just outside the rim, the
+            # receiver's reflection just inside) is read at the line's inner side, or its
+            # outer one where that is clearly nearer the prediction, edge by edge.
+            k = shape[-1]
+            edge_id = (np.arange(len(gaps)) // k)[step]
+            turns = turns_near(prof, s, edges, edge_line)
+            tried = line_candidates(turns, edge_id, edge_line)
+            if len(tried):
+                rows = np.flatnonzero(step)[tried]
+                full = _strip_mean(sample_linear, image, centres[rows], normals[rows], sf, lut)
+                taken, dropped, side = line_side_edges(
+                    full, sf, edges[tried], edge_id[tried], fit_config, edge_line
+                )
+                edges[tried[taken]] = side[taken]
+                ok = ok.copy()
+                ok[tried[taken]] = True
+                if edge_line.drop_unclear:
+                    ok[tried[dropped]] = False
+                    valid_step = valid[step]
+                    valid_step[tried[dropped]] = False
+                    valid[step] = valid_step
+            offset[step] = np.where(ok, edges, res.offset_px)
     return EdgeOffsets(offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape))
 
 
@@ -364,7 +392,10 @@ def refine_corners(
         Image noise, grey levels (sets the contrast a real edge must have).
     """
     n = len(query)
-    meas = measure_edges(image, query, search_px, config.profile, config.edge_fit, config.two_tone)
+    meas = measure_edges(
+        image, query, search_px, config.profile, config.edge_fit, config.two_tone,
+        config.edge_line,
+    )  # fmt: skip
     k = query.gap_px.shape[2]
     contrast_ok = meas.contrast >= config.min_contrast_sigma * noise_sigma
     ok = meas.valid & contrast_ok

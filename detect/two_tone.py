@@ -77,44 +77,55 @@ class TwoToneFit:
     ok: np.ndarray
 
 
-def _residuals(
+def step_levels(
     y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Give the weighted residuals (M, W) and the levels (M, 4) at ``theta`` (M, 4).
+    """Give the weighted residuals (M, W) and levels (M, E + 1) of blurred steps.
 
-    theta holds (edge, mid, far, log sigma); the model is four levels between the three
-    blurred steps.
+    ``theta`` (M, E + 1) holds E ascending edges and the log of the blur (1 sigma); the
+    model is E + 1 levels between them, solved by linear least squares; ``y``, ``w``, ``s``
+    (M, W) are the intensities, weights (0 or 1) and positions.
     """
-    sigma = np.exp(theta[:, 3:4]) * np.sqrt(2.0)
-    phi = [0.5 * (1.0 + erf((s - theta[:, k : k + 1]) / sigma)) for k in range(3)]
-    basis = np.stack([1.0 - phi[0], phi[0] - phi[1], phi[1] - phi[2], phi[2]], axis=2)
-    basis *= w[:, :, None]
-    normal = np.einsum("mwi,mwj->mij", basis, basis) + 1e-9 * np.eye(4)
+    n_edges = theta.shape[1] - 1
+    sigma = np.exp(theta[:, -1:]) * np.sqrt(2.0)
+    phi = [0.5 * (1.0 + erf((s - theta[:, k : k + 1]) / sigma)) for k in range(n_edges)]
+    parts = [1.0 - phi[0]] + [phi[k] - phi[k + 1] for k in range(n_edges - 1)] + [phi[-1]]
+    basis = np.stack(parts, axis=2) * w[:, :, None]
+    normal = np.einsum("mwi,mwj->mij", basis, basis) + 1e-9 * np.eye(n_edges + 1)
     levels = np.linalg.solve(normal, np.einsum("mwi,mw->mi", basis, y * w)[..., None])[..., 0]
     return np.einsum("mwi,mi->mw", basis, levels) - y * w, levels
 
 
-def _fit(y, w, s, theta, config: TwoToneConfig) -> np.ndarray:
-    """Give theta (M, 4) after Levenberg-Marquardt from ``theta``."""
+def fit_steps(
+    y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, iterations: int
+) -> np.ndarray:
+    """Give theta (M, E + 1) of :func:`step_levels` after Levenberg-Marquardt from ``theta``.
+
+    Forward differences (the few profiles fitted so do not need more); steps of at most
+    half a pixel, the edges kept in order.
+    """
     theta = theta.copy()
+    n = theta.shape[1]
     damping = np.full(len(theta), 1e-3)
-    r, _ = _residuals(y, w, s, theta)
+    r, _ = step_levels(y, w, s, theta)
     cost = (r**2).sum(axis=1)
     step = 1e-4
-    for _ in range(config.iterations):
-        jac = np.empty((*r.shape, 4))
-        for k in range(4):
+    for _ in range(iterations):
+        jac = np.empty((*r.shape, n))
+        for k in range(n):
             moved = theta.copy()
             moved[:, k] += step
-            jac[..., k] = (_residuals(y, w, s, moved)[0] - r) / step
+            jac[..., k] = (step_levels(y, w, s, moved)[0] - r) / step
         jtj = np.einsum("mwi,mwj->mij", jac, jac)
         jtr = np.einsum("mwi,mw->mi", jac, r)
         diag = np.einsum("mii->mi", jtj)
-        a = jtj + damping[:, None, None] * (diag[:, :, None] * np.eye(4) + 1e-12 * np.eye(4))
+        a = jtj + damping[:, None, None] * (diag[:, :, None] * np.eye(n) + 1e-12 * np.eye(n))
         delta = -np.linalg.solve(a, jtr[..., None])[..., 0]
         trial = theta + np.clip(delta, -0.5, 0.5)
-        trial[:, 1] = np.clip(trial[:, 1], trial[:, 0], trial[:, 2])
-        r_t, _ = _residuals(y, w, s, trial)
+        # The edges kept in order: the last not before the first, the others between.
+        trial[:, n - 2] = np.maximum(trial[:, n - 2], trial[:, 0])
+        trial[:, 1 : n - 2] = np.clip(trial[:, 1 : n - 2], trial[:, :1], trial[:, n - 2 : n - 1])
+        r_t, _ = step_levels(y, w, s, trial)
         cost_t = (r_t**2).sum(axis=1)
         better = cost_t < cost
         theta[better], r[better], cost[better] = trial[better], r_t[better], cost_t[better]
@@ -149,8 +160,8 @@ def fit_two_tone(
         edge = np.minimum(edge0_px + shift, far0_px - 2.0 * config.min_tone_px)
         mid = edge + share * (far0_px - edge)
         start = np.stack([edge, mid, far0_px, np.zeros_like(mid)], axis=1)
-        theta = _fit(y, w, s, start, config)
-        r, levels = _residuals(y, w, s, theta)
+        theta = fit_steps(y, w, s, start, config.iterations)
+        r, levels = step_levels(y, w, s, theta)
         cost = (r**2).sum(axis=1)
         if best is None:
             best = [theta, levels, cost]
