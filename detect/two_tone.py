@@ -14,7 +14,8 @@ prediction than the one-level fit's, the gap being only the dark part.
 
 The fit is variable projection as in detect.edge_fit: for given edges and blur the four
 levels follow from a linear least-squares solve, and Levenberg-Marquardt moves the three
-edges and the blur (forward differences: only the few profiles that need it are fitted).
+edges and the blur (Kaufman's Jacobian), from nine starts in one batch; a quick look from
+two starts first keeps the edges that are no two-tone gap out of it.
 """
 
 from __future__ import annotations
@@ -48,6 +49,10 @@ class TwoToneConfig:
     min_tone_step: float = 4.0
     max_width_error_px: float = 1.0
     iterations: int = 12
+    # The quick look: two starts of this many iterations; an edge goes on to the full fit
+    # if ``edge_share`` of its profiles leave under this share of the one-level RMS there.
+    quick_iterations: int = 6
+    quick_rms_share: float = 0.7
     max_move_px: float = 2.5  # a fit whose edge moves farther from its start is not taken
     sigma_range_px: tuple[float, float] = (0.3, 3.0)  # nor one whose blur falls outside
 
@@ -77,6 +82,36 @@ class TwoToneFit:
     ok: np.ndarray
 
 
+def _model(
+    y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, jacobian: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Give the weighted residuals (M, W), levels (M, E + 1) and, if asked, the Jacobian
+    (M, W, E + 1) of :func:`step_levels` by variable projection (Kaufman's form: the
+    derivatives of the model at the solved levels, projected off the levels' span)."""
+    n_edges = theta.shape[1] - 1
+    sigma = np.exp(theta[:, -1:])
+    z = (s[:, :, None] - theta[:, None, :n_edges]) / sigma[:, :, None]  # (M, W, E)
+    phi = 0.5 * (1.0 + erf(z / np.sqrt(2.0)))
+    ones = np.ones_like(phi[..., :1])
+    basis = np.concatenate([ones, phi], axis=2) - np.concatenate([phi, 0.0 * ones], axis=2)
+    basis *= w[:, :, None]
+    normal = np.einsum("mwi,mwj->mij", basis, basis) + 1e-9 * np.eye(n_edges + 1)
+    rhs = np.einsum("mwi,mw->mi", basis, y * w)
+    levels = np.linalg.solve(normal, rhs[..., None])[..., 0]
+    res = np.einsum("mwi,mi->mw", basis, levels) - y * w
+    if not jacobian:
+        return res, levels, None
+    # model = c0 + sum_k (c_{k+1} - c_k) phi_k: by edge k, -(jump_k) pdf_k; by log sigma,
+    # -sum_k jump_k pdf_k (s - e_k).
+    jump = np.diff(levels, axis=1)[:, None, :]  # (M, 1, E)
+    pdf = np.exp(-0.5 * z * z) / (np.sqrt(2.0 * np.pi) * sigma[:, :, None])
+    d_edges = -jump * pdf * w[:, :, None]
+    d_sigma = -(jump * pdf * z * sigma[:, :, None]).sum(axis=2, keepdims=True) * w[:, :, None]
+    jac = np.concatenate([d_edges, d_sigma], axis=2)
+    coef = np.linalg.solve(normal, np.einsum("mwi,mwj->mij", basis, jac))
+    return res, levels, jac - np.einsum("mwi,mij->mwj", basis, coef)
+
+
 def step_levels(
     y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -86,14 +121,8 @@ def step_levels(
     model is E + 1 levels between them, solved by linear least squares; ``y``, ``w``, ``s``
     (M, W) are the intensities, weights (0 or 1) and positions.
     """
-    n_edges = theta.shape[1] - 1
-    sigma = np.exp(theta[:, -1:]) * np.sqrt(2.0)
-    phi = [0.5 * (1.0 + erf((s - theta[:, k : k + 1]) / sigma)) for k in range(n_edges)]
-    parts = [1.0 - phi[0]] + [phi[k] - phi[k + 1] for k in range(n_edges - 1)] + [phi[-1]]
-    basis = np.stack(parts, axis=2) * w[:, :, None]
-    normal = np.einsum("mwi,mwj->mij", basis, basis) + 1e-9 * np.eye(n_edges + 1)
-    levels = np.linalg.solve(normal, np.einsum("mwi,mw->mi", basis, y * w)[..., None])[..., 0]
-    return np.einsum("mwi,mi->mw", basis, levels) - y * w, levels
+    res, levels, _ = _model(y, w, s, theta, False)
+    return res, levels
 
 
 def fit_steps(
@@ -101,21 +130,14 @@ def fit_steps(
 ) -> np.ndarray:
     """Give theta (M, E + 1) of :func:`step_levels` after Levenberg-Marquardt from ``theta``.
 
-    Forward differences (the few profiles fitted so do not need more); steps of at most
-    half a pixel, the edges kept in order.
+    Steps of at most half a pixel, the edges kept in order.
     """
     theta = theta.copy()
     n = theta.shape[1]
     damping = np.full(len(theta), 1e-3)
-    r, _ = step_levels(y, w, s, theta)
+    r, _, jac = _model(y, w, s, theta, True)
     cost = (r**2).sum(axis=1)
-    step = 1e-4
     for _ in range(iterations):
-        jac = np.empty((*r.shape, n))
-        for k in range(n):
-            moved = theta.copy()
-            moved[:, k] += step
-            jac[..., k] = (step_levels(y, w, s, moved)[0] - r) / step
         jtj = np.einsum("mwi,mwj->mij", jac, jac)
         jtr = np.einsum("mwi,mw->mi", jac, r)
         diag = np.einsum("mii->mi", jtj)
@@ -125,10 +147,11 @@ def fit_steps(
         # The edges kept in order: the last not before the first, the others between.
         trial[:, n - 2] = np.maximum(trial[:, n - 2], trial[:, 0])
         trial[:, 1 : n - 2] = np.clip(trial[:, 1 : n - 2], trial[:, :1], trial[:, n - 2 : n - 1])
-        r_t, _ = step_levels(y, w, s, trial)
+        r_t, _, jac_t = _model(y, w, s, trial, True)
         cost_t = (r_t**2).sum(axis=1)
         better = cost_t < cost
         theta[better], r[better], cost[better] = trial[better], r_t[better], cost_t[better]
+        jac[better] = jac_t[better]
         damping = np.where(better, damping * 0.3, damping * 10.0)
     return theta
 
@@ -140,8 +163,12 @@ def fit_two_tone(
     edge0_px: np.ndarray,
     far0_px: np.ndarray,
     config: TwoToneConfig = TwoToneConfig(),
+    starts: tuple[tuple[float, float], ...] = tuple(
+        itertools.product((-1.0, 0.0, 1.0), (0.25, 0.5, 0.75))
+    ),
+    iterations: int | None = None,
 ) -> TwoToneFit:
-    """Give each profile's gap fitted in two tones, the best of nine starts.
+    """Give each profile's gap fitted in two tones, the best of several starts.
 
     Parameters
     ----------
@@ -150,25 +177,29 @@ def fit_two_tone(
     edge0_px, far0_px : (M,) ndarray
         Starting edges of the gap (this facet's, the far one).
     config : TwoToneConfig
+    starts : tuple of (shift_px, share)
+        Each start's edge, ``shift_px`` from ``edge0_px``, and its tones' border at ``share``
+        of the gap; nine by default.
+    iterations : int, optional
+        ``config.iterations`` if not given.
     """
+    iterations = config.iterations if iterations is None else iterations
     y = np.nan_to_num(np.asarray(y, float))
     w = np.asarray(w, float) * np.isfinite(np.asarray(y, float))
-    best = None
     # The one-level fit's start sits on the dark tone's centroid: the edge may lie a pixel
-    # either way of it, and the tones' border anywhere inside.
-    for shift, share in itertools.product((-1.0, 0.0, 1.0), (0.25, 0.5, 0.75)):
-        edge = np.minimum(edge0_px + shift, far0_px - 2.0 * config.min_tone_px)
-        mid = edge + share * (far0_px - edge)
-        start = np.stack([edge, mid, far0_px, np.zeros_like(mid)], axis=1)
-        theta = fit_steps(y, w, s, start, config.iterations)
-        r, levels = step_levels(y, w, s, theta)
-        cost = (r**2).sum(axis=1)
-        if best is None:
-            best = [theta, levels, cost]
-        else:
-            take = cost < best[2]
-            best[0][take], best[1][take], best[2][take] = theta[take], levels[take], cost[take]
-    theta, levels, cost = best
+    # either way of it, and the tones' border anywhere inside. All starts in one batch.
+    m, k = len(y), len(starts)
+    shift = np.repeat([st[0] for st in starts], m)
+    share = np.repeat([st[1] for st in starts], m)
+    edge0, far0 = np.tile(edge0_px, k), np.tile(far0_px, k)
+    edge = np.minimum(edge0 + shift, far0 - 2.0 * config.min_tone_px)
+    start = np.stack([edge, edge + share * (far0 - edge), far0, np.zeros(m * k)], axis=1)
+    yk, wk, sk = np.tile(y, (k, 1)), np.tile(w, (k, 1)), np.tile(s, (k, 1))
+    theta_k = fit_steps(yk, wk, sk, start, iterations)
+    r, levels_k = step_levels(yk, wk, sk, theta_k)
+    best = np.argmin((r**2).sum(axis=1).reshape(k, m), axis=0) * m + np.arange(m)
+    theta, levels = theta_k[best], levels_k[best]
+    cost = (r[best] ** 2).sum(axis=1)
     n = np.maximum(w.sum(axis=1), 1.0)
     rms = np.sqrt(cost / n)
     sigma = np.exp(theta[:, 3])
@@ -232,6 +263,20 @@ def two_tone_edges(
     _, inverse = np.unique(edge_id, return_inverse=True)
     share = np.bincount(inverse, suspect) / np.bincount(inverse)
     tried = np.flatnonzero(wide & (share[inverse] >= config.edge_share))
+    if len(tried) == 0:
+        return taken, dropped, out
+    # A quick look from one start first: an edge whose profiles it does not already
+    # explain much better than one level is no two-tone gap (et150-hard's blurred row gaps,
+    # a second of fitting per image otherwise).
+    quick = fit_two_tone(
+        y[tried], w[tried], s[tried], edge0_px[tried], far0_px[tried], config,
+        starts=((0.0, 0.5), (-1.0, 0.3)), iterations=config.quick_iterations,
+    )  # fmt: skip
+    promising = quick.rms < config.quick_rms_share * rms[tried]
+    votes = np.bincount(inverse[tried], promising, minlength=len(share))
+    counts = np.bincount(inverse[tried], minlength=len(share))
+    keep = votes[inverse[tried]] >= config.edge_share * counts[inverse[tried]]
+    tried = tried[keep]
     if len(tried) == 0:
         return taken, dropped, out
     fit = fit_two_tone(y[tried], w[tried], s[tried], edge0_px[tried], far0_px[tried], config)
