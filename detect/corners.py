@@ -156,6 +156,7 @@ def measure_edges(
         centres = centres[:, None, :] + along[None, :, None] * tangents[:, None, :]
         normals = np.broadcast_to(normals[:, None, :], centres.shape)
     gaps = query.gap_px.reshape(-1)
+    edge_of = np.arange(len(gaps)) // shape[-1]  # the facet edge each profile crosses
     narrow = (gaps >= 0.5) & (gaps <= config.narrow_gap_max_px)
     offset = np.zeros(len(gaps))
     contrast = np.zeros(len(gaps))
@@ -182,12 +183,10 @@ def measure_edges(
             )
             fit = fit_window_profiles(lin, sf, window, start, start + g, fit_config)
             # A gap in two tones (a dark line beside a lit band) is fitted again so, edge
-            # by edge (the K profiles of one edge are consecutive).
-            k = shape[-1]
-            edge_id = (np.arange(len(gaps)) // k)[narrow]
+            # by edge.
             taken, dropped, edge = two_tone_edges(
                 lin, window.inside, sf[window.index], start, start + g, fit.edge_px, fit.rms,
-                fit.ok, edge_id, two_tone,
+                fit.ok, edge_of[narrow], two_tone,
             )  # fmt: skip
             fit = replace(
                 fit, edge_px=np.where(taken, edge, fit.edge_px), ok=(fit.ok | taken) & ~dropped
@@ -222,8 +221,7 @@ def measure_edges(
             # An edge with a thin line along it (a shaded strip just outside the rim, the
             # receiver's reflection just inside) is read at the line's inner side, or its
             # outer one where that is clearly nearer the prediction, edge by edge.
-            k = shape[-1]
-            edge_id = (np.arange(len(gaps)) // k)[step]
+            edge_id = edge_of[step]
             turns = turns_near(prof, s, edges, edge_line)
             tried = line_candidates(turns, edge_id, edge_line)
             if len(tried):
