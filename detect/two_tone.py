@@ -238,8 +238,8 @@ def two_tone_edges(
         The one-level fit's starting edges (the two-tone fit starts there too).
     edge_px, rms, ok : (M,) ndarray
         The one-level fits' edge (s = 0 is the prediction), RMS residual and whether they
-        were taken. A fit not taken, or
-        leaving ``suspect_rms_ratio`` times the median RMS of those taken, is suspect.
+        were taken. A fit not taken, or leaving ``suspect_rms_ratio`` times the median RMS
+        of those taken, is suspect.
     edge_id : (M,) int ndarray
         Which facet edge each profile crosses.
     config : TwoToneConfig
@@ -265,7 +265,7 @@ def two_tone_edges(
     tried = np.flatnonzero(wide & (share[inverse] >= config.edge_share))
     if len(tried) == 0:
         return taken, dropped, out
-    # A quick look from one start first: an edge whose profiles it does not already
+    # A quick look from two starts first: an edge whose profiles it does not already
     # explain much better than one level is no two-tone gap (et150-hard's blurred row gaps,
     # a second of fitting per image otherwise).
     quick = fit_two_tone(
@@ -294,11 +294,10 @@ def two_tone_edges(
         & (fit.rms < config.max_rms_share * rms[tried])
         & (fit.mid_px - fit.edge_px >= config.min_tone_px)
         & (fit.far_edge_px - fit.mid_px >= config.min_tone_px)
-        # A bright reflection on the facet beside a dark gap fits as two tones too, but
-        # the "gap" is then wider than the design's.
+        # A bright reflection on the facet beside a dark gap fits two tones too: its "gap"
+        # is then wider than the design's, or its edge (at the reflection) farther from
+        # the prediction than the one-level fit's.
         & (np.abs(width - design) <= config.max_width_error_px)
-        # ... and the lit band beside the edge is then read as the gap's: the two-tone
-        # edge must lie nearer the prediction than the one-level one.
         & (np.abs(fit.edge_px) < np.where(ok[tried], np.abs(edge_px[tried]), np.inf))
     )
     votes = np.bincount(inverse[tried], clear, minlength=len(share))
