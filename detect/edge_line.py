@@ -42,6 +42,15 @@ class EdgeLineConfig:
     vote_share: float = 0.5  # of an edge's line fits clear, to read it as a line's side
     iterations: int = 30
 
+    def __post_init__(self) -> None:
+        lo, hi = self.line_width_px
+        shares = (self.edge_share, self.vote_share, self.max_rms_share)
+        if not all(0.0 < v <= 1.0 for v in shares) or not 0.0 <= lo < hi or self.iterations < 1:
+            raise ValueError(
+                "edge_line: edge_share, vote_share and max_rms_share must be in (0, 1], "
+                "line_width_px an increasing pair from 0, iterations at least 1"
+            )
+
 
 def turns_near(
     profiles: np.ndarray,

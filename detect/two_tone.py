@@ -56,6 +56,17 @@ class TwoToneConfig:
     max_move_px: float = 2.5  # a fit whose edge moves farther from its start is not taken
     sigma_range_px: tuple[float, float] = (0.3, 3.0)  # nor one whose blur falls outside
 
+    def __post_init__(self) -> None:
+        shares = (self.edge_share, self.max_rms_share, self.quick_rms_share)
+        if (
+            not all(0.0 < v <= 1.0 for v in shares)
+            or min(self.iterations, self.quick_iterations) < 1
+        ):
+            raise ValueError(
+                "two_tone: edge_share, max_rms_share and quick_rms_share must be in (0, 1], "
+                "iterations and quick_iterations at least 1"
+            )
+
 
 @dataclass(frozen=True)
 class TwoToneFit:

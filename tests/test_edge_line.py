@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.special import erf
 
 from detect.edge_fit import EdgeFitConfig, fit_edge_models
@@ -66,3 +67,10 @@ def test_a_clean_step_is_no_candidate_and_switched_off_nothing_is():
     np.testing.assert_array_equal(line_candidates(turns, ids), np.arange(10, 20))
     assert len(line_candidates(turns, ids, EdgeLineConfig(enabled=False))) == 0
     assert line.shape == (10, len(S))
+
+
+def test_settings_are_checked():
+    with pytest.raises(ValueError, match="line_width_px"):
+        EdgeLineConfig(line_width_px=(3.0, 1.0))
+    with pytest.raises(ValueError, match="vote_share"):
+        EdgeLineConfig(vote_share=1.5)

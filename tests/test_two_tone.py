@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.special import erf
 
 from detect.edge_fit import EdgeFitConfig, fit_edge_models
@@ -91,3 +92,10 @@ def test_a_bright_reflection_beside_a_dark_gap_is_not_read_as_two_tones():
         one.rms, one.ok, ids,
     )  # fmt: skip
     assert not taken.any()
+
+
+def test_settings_are_checked():
+    with pytest.raises(ValueError, match="edge_share"):
+        TwoToneConfig(edge_share=0.0)
+    with pytest.raises(ValueError, match="iterations"):
+        TwoToneConfig(quick_iterations=0)
