@@ -21,7 +21,7 @@ from detect.edge_fit import (
     linear_lut,
     sample_linear,
 )
-from detect.edge_line import EdgeLineConfig, line_candidates, line_side_edges, turns_near
+from detect.edge_line import EdgeLineConfig, line_candidates, line_side_edges
 from detect.subpixel import (
     EdgeOffsets,
     ProfileConfig,
@@ -222,7 +222,7 @@ def measure_edges(
             # receiver's reflection just inside) is read at the line's inner side, or its
             # outer one where that is clearly nearer the prediction, edge by edge.
             edge_id = edge_of[step]
-            turns = turns_near(prof, s, edges, edge_line)
+            turns = _turns_near(prof, s, edges, edge_line)
             tried = line_candidates(turns, edge_id, edge_line)
             if len(tried):
                 rows = np.flatnonzero(step)[tried]
@@ -242,26 +242,21 @@ def measure_edges(
     return EdgeOffsets(offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape))
 
 
-def _clear_reach_px(
-    profiles: np.ndarray, s_px: np.ndarray, edge_px: np.ndarray, reach_px: np.ndarray,
-    share: float = 0.5, noise_z: float = 3.0,
-) -> np.ndarray:  # fmt: skip
-    """Give how far (px) beyond each step edge its fit may reach, shape (M,): ``reach_px``,
-    or less where the profile turns back first.
+def _opposite_gradients(
+    profiles: np.ndarray, s_px: np.ndarray, edge_px: np.ndarray, share: float, noise_z: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Give where each step profile turns back: its samples' distance from the edge and
+    whether their gradient is of the other sign, strong enough to count; (M, S) both.
 
-    Beyond a trough's outer edge the picture may show a thin band before the ground: the
-    sunlit frame under the rim, the receiver's reflection. A step model fitted across it
-    reads the band's far side as part of the edge (orbit's rim corners, 1 to 2 px off).
-    The fit stops a pixel short of the first gradient of the other sign that is at least
-    ``share`` of the edge's own (the strongest within a pixel of it) and ``noise_z`` times
-    the profile's gradient noise (its median absolute deviation), so that noise does not
-    cut a faint clean edge. Samples outside the image (NaN) cut nothing.
+    Strong enough: at least ``share`` of the edge's own gradient (the strongest within a
+    pixel of it) and ``noise_z`` times the profile's gradient noise (its median absolute
+    deviation), so that noise does not count. Samples outside the image (NaN) never do.
 
     Parameters
     ----------
     profiles : (M, S) ndarray
         Encoded intensities at ``s_px`` (S,), s positive out of the facet.
-    edge_px, reach_px : (M,) ndarray
+    edge_px : (M,) ndarray
     """
     step = float(s_px[1] - s_px[0])
     grad = np.gradient(np.asarray(profiles, float), step, axis=1)
@@ -272,15 +267,47 @@ def _clear_reach_px(
         centre = _nanmedian_rows(grad)[:, None]
         noise = 1.4826 * _nanmedian_rows(np.abs(grad - centre))
         floor = np.maximum(share * np.abs(main), noise_z * np.nan_to_num(noise))
-        back = (
-            (rel > 1.0)
-            & (rel <= reach_px[:, None])
-            & (grad * np.sign(main)[:, None] < 0)
-            & (np.abs(grad) >= floor[:, None])
-        )
+        back = (grad * np.sign(main)[:, None] < 0) & (np.abs(grad) >= floor[:, None])
+    return rel, back
+
+
+def _clear_reach_px(
+    profiles: np.ndarray, s_px: np.ndarray, edge_px: np.ndarray, reach_px: np.ndarray,
+    share: float = 0.5, noise_z: float = 3.0,
+) -> np.ndarray:  # fmt: skip
+    """Give how far (px) beyond each step edge its fit may reach, shape (M,): ``reach_px``,
+    or less where the profile turns back first.
+
+    Beyond a trough's outer edge the picture may show a thin band before the ground: the
+    sunlit frame under the rim, the receiver's reflection. A step model fitted across it
+    reads the band's far side as part of the edge (orbit's rim corners, 1 to 2 px off).
+    The fit stops a pixel short of the first gradient of the other sign beyond the edge
+    (:func:`_opposite_gradients`: ``share`` of the edge's own, ``noise_z`` times the noise),
+    so that noise does not cut a faint clean edge.
+
+    Parameters
+    ----------
+    profiles : (M, S) ndarray
+        Encoded intensities at ``s_px`` (S,), s positive out of the facet.
+    edge_px, reach_px : (M,) ndarray
+    """
+    rel, back = _opposite_gradients(profiles, s_px, edge_px, share, noise_z)
+    back &= (rel > 1.0) & (rel <= reach_px[:, None])
     first = np.argmax(back, axis=1)
     cut = np.where(back.any(axis=1), rel[np.arange(len(rel)), first] - 1.0, np.inf)
     return np.maximum(np.minimum(reach_px, cut), 1.5)
+
+
+def _turns_near(
+    profiles: np.ndarray, s_px: np.ndarray, edge_px: np.ndarray, config: EdgeLineConfig,
+    share: float = 0.4, noise_z: float = 3.0,
+) -> np.ndarray:  # fmt: skip
+    """Tell which step profiles turn back within a line's width of their edge, (M,) bool:
+    a gradient of the other sign (:func:`_opposite_gradients`) on either side, between 1 px
+    and the widest line from the edge. Those edges detect.edge_line reads again."""
+    rel, back = _opposite_gradients(profiles, s_px, edge_px, share, noise_z)
+    dist = np.abs(rel)
+    return (back & (dist > 1.0) & (dist <= config.line_width_px[1] + 1.0)).any(axis=1)
 
 
 def strip_offsets_px(config: ProfileConfig) -> np.ndarray:

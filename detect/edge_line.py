@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from detect.edge_fit import EdgeFitConfig
-from detect.two_tone import fit_steps, step_levels
+from detect.two_tone import fit_steps
 
 
 @dataclass(frozen=True)
@@ -50,43 +50,6 @@ class EdgeLineConfig:
                 "edge_line: edge_share, vote_share and max_rms_share must be in (0, 1], "
                 "line_width_px an increasing pair from 0, iterations at least 1"
             )
-
-
-def turns_near(
-    profiles: np.ndarray,
-    s_px: np.ndarray,
-    edge_px: np.ndarray,
-    config: EdgeLineConfig = EdgeLineConfig(),
-    share: float = 0.4,
-    noise_z: float = 3.0,
-) -> np.ndarray:
-    """Tell which step profiles turn back within a line's width of their edge, (M,) bool.
-
-    A gradient of the other sign on either side, between 1 px and the widest line from
-    the edge, of at least ``share`` of the edge's own (the strongest within a pixel of it)
-    and ``noise_z`` times the profile's gradient noise (its median absolute deviation).
-
-    Parameters
-    ----------
-    profiles : (M, S) ndarray
-        Encoded intensities at ``s_px`` (S,).
-    edge_px : (M,) ndarray
-    """
-    step = float(s_px[1] - s_px[0])
-    grad = np.nan_to_num(np.gradient(np.asarray(profiles, float), step, axis=1))
-    rel = np.abs(s_px[None, :] - edge_px[:, None])
-    near = np.where(rel <= 1.0, grad, 0.0)
-    main = near[np.arange(len(near)), np.argmax(np.abs(near), axis=1)]
-    centre = np.median(grad, axis=1, keepdims=True)
-    noise = 1.4826 * np.median(np.abs(grad - centre), axis=1)
-    floor = np.maximum(share * np.abs(main), noise_z * noise)
-    back = (
-        (rel > 1.0)
-        & (rel <= config.line_width_px[1] + 1.0)
-        & (grad * np.sign(main)[:, None] < 0)
-        & (np.abs(grad) >= floor[:, None])
-    )
-    return back.any(axis=1)
 
 
 def line_candidates(
@@ -146,13 +109,12 @@ def line_side_edges(
     yy = np.nan_to_num(y)
     ss = np.broadcast_to(s_px, y.shape)
     start = np.stack([edge_px, np.zeros(m)], axis=1)
-    r_step, _ = step_levels(yy, w, ss, fit_steps(yy, w, ss, start, config.iterations))
+    _, r_step, _ = fit_steps(yy, w, ss, start, config.iterations)
     rms_step = np.sqrt((r_step**2).sum(axis=1) / np.maximum(w.sum(axis=1), 1))
     best = None
     for before, after in ((-1.0, 1.0), (-2.0, 0.0), (0.0, 2.0)):
         start = np.stack([edge_px + before, edge_px + after, np.zeros(m)], axis=1)
-        theta = fit_steps(yy, w, ss, start, config.iterations)
-        r, levels = step_levels(yy, w, ss, theta)
+        theta, r, levels = fit_steps(yy, w, ss, start, config.iterations)
         rms = np.sqrt((r**2).sum(axis=1) / np.maximum(w.sum(axis=1), 1))
         sigma = np.exp(theta[:, 2])
         margin = config.min_line_step * rms

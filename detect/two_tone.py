@@ -97,8 +97,14 @@ def _model(
     y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, jacobian: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Give the weighted residuals (M, W), levels (M, E + 1) and, if asked, the Jacobian
-    (M, W, E + 1) of :func:`step_levels` by variable projection (Kaufman's form: the
-    derivatives of the model at the solved levels, projected off the levels' span)."""
+    (M, W, E + 1) of blurred steps.
+
+    ``theta`` (M, E + 1) holds E ascending edges and the log of the blur (1 sigma); the
+    model is E + 1 levels between them, solved by linear least squares; ``y``, ``w``, ``s``
+    (M, W) are the intensities, weights (0 or 1) and positions. The Jacobian is variable
+    projection's in Kaufman's form: the model's derivatives at the solved levels, projected
+    off the levels' span.
+    """
     n_edges = theta.shape[1] - 1
     sigma = np.exp(theta[:, -1:])
     z = (s[:, :, None] - theta[:, None, :n_edges]) / sigma[:, :, None]  # (M, W, E)
@@ -123,30 +129,18 @@ def _model(
     return res, levels, jac - np.einsum("mwi,mij->mwj", basis, coef)
 
 
-def step_levels(
-    y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Give the weighted residuals (M, W) and levels (M, E + 1) of blurred steps.
-
-    ``theta`` (M, E + 1) holds E ascending edges and the log of the blur (1 sigma); the
-    model is E + 1 levels between them, solved by linear least squares; ``y``, ``w``, ``s``
-    (M, W) are the intensities, weights (0 or 1) and positions.
-    """
-    res, levels, _ = _model(y, w, s, theta, False)
-    return res, levels
-
-
 def fit_steps(
     y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, iterations: int
-) -> np.ndarray:
-    """Give theta (M, E + 1) of :func:`step_levels` after Levenberg-Marquardt from ``theta``.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Give theta (M, E + 1) of :func:`_model` after Levenberg-Marquardt from ``theta``, with
+    its weighted residuals (M, W) and levels (M, E + 1) there.
 
     Steps of at most half a pixel, the edges kept in order.
     """
     theta = theta.copy()
     n = theta.shape[1]
     damping = np.full(len(theta), 1e-3)
-    r, _, jac = _model(y, w, s, theta, True)
+    r, levels, jac = _model(y, w, s, theta, True)
     cost = (r**2).sum(axis=1)
     for _ in range(iterations):
         jtj = np.einsum("mwi,mwj->mij", jac, jac)
@@ -158,13 +152,13 @@ def fit_steps(
         # The edges kept in order: the last not before the first, the others between.
         trial[:, n - 2] = np.maximum(trial[:, n - 2], trial[:, 0])
         trial[:, 1 : n - 2] = np.clip(trial[:, 1 : n - 2], trial[:, :1], trial[:, n - 2 : n - 1])
-        r_t, _, jac_t = _model(y, w, s, trial, True)
+        r_t, levels_t, jac_t = _model(y, w, s, trial, True)
         cost_t = (r_t**2).sum(axis=1)
         better = cost_t < cost
         theta[better], r[better], cost[better] = trial[better], r_t[better], cost_t[better]
-        jac[better] = jac_t[better]
+        levels[better], jac[better] = levels_t[better], jac_t[better]
         damping = np.where(better, damping * 0.3, damping * 10.0)
-    return theta
+    return theta, r, levels
 
 
 def fit_two_tone(
@@ -206,8 +200,7 @@ def fit_two_tone(
     edge = np.minimum(edge0 + shift, far0 - 2.0 * config.min_tone_px)
     start = np.stack([edge, edge + share * (far0 - edge), far0, np.zeros(m * k)], axis=1)
     yk, wk, sk = np.tile(y, (k, 1)), np.tile(w, (k, 1)), np.tile(s, (k, 1))
-    theta_k = fit_steps(yk, wk, sk, start, iterations)
-    r, levels_k = step_levels(yk, wk, sk, theta_k)
+    theta_k, r, levels_k = fit_steps(yk, wk, sk, start, iterations)
     best = np.argmin((r**2).sum(axis=1).reshape(k, m), axis=0) * m + np.arange(m)
     theta, levels = theta_k[best], levels_k[best]
     cost = (r[best] ** 2).sum(axis=1)

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
+from detect.corners import _turns_near
 from detect.edge_fit import EdgeFitConfig, fit_edge_models
-from detect.edge_line import EdgeLineConfig, line_candidates, line_side_edges, turns_near
+from detect.edge_line import EdgeLineConfig, line_candidates, line_side_edges
 
 S = np.arange(-8.0, 8.01, 0.5)  # s positive out of the facet; 0 is the prediction
 
@@ -37,7 +38,7 @@ def test_a_dark_line_outside_the_rim_puts_the_edge_at_its_inner_side():
     y = _edge(*RIM, rng)
     step = fit_edge_models(y, S, np.full(10, 0.5), None, None, EdgeFitConfig())
     assert np.median(step.edge_px) > 0.5  # a step takes the line's stronger, outer side
-    assert turns_near(_encoded(y), S, step.edge_px).all()
+    assert _turns_near(_encoded(y), S, step.edge_px, EdgeLineConfig()).all()
     taken, dropped, edge = line_side_edges(y, S, step.edge_px, np.zeros(10, int), EdgeFitConfig())
     assert taken.sum() >= 8 and not (taken & dropped).any()
     assert abs(np.median(edge[taken]) - RIM[0][0]) < 0.1
@@ -58,7 +59,7 @@ def test_a_clean_step_is_no_candidate_and_switched_off_nothing_is():
     rng = np.random.default_rng(6)
     y = _edge((0.2,), (0.36, 0.10), rng)
     step = fit_edge_models(y, S, np.zeros(10), None, None, EdgeFitConfig())
-    turns = turns_near(_encoded(y), S, step.edge_px)
+    turns = _turns_near(_encoded(y), S, step.edge_px, EdgeLineConfig())
     assert not turns.any()
     assert len(line_candidates(turns, np.zeros(10, int))) == 0
     line = _edge(*RIM, rng)
