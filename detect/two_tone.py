@@ -189,8 +189,9 @@ def fit_two_tone(
         ``config.iterations`` if not given.
     """
     iterations = config.iterations if iterations is None else iterations
-    y = np.nan_to_num(np.asarray(y, float))
-    w = np.asarray(w, float) * np.isfinite(np.asarray(y, float))
+    y = np.asarray(y, float)
+    w = np.asarray(w, float) * np.isfinite(y)  # samples outside the image count for nothing
+    y = np.nan_to_num(y)
     # The one-level fit's start sits on the dark tone's centroid: the edge may lie a pixel
     # either way of it, and the tones' border anywhere inside. All starts in one batch.
     m, k = len(y), len(starts)
