@@ -25,13 +25,14 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from detect.observations import Observations
-from detect.settings import settings_from_dict
+from detect.settings import FromTable
 from recon.camera import Camera
 from recon.transforms import Rigid3
 
@@ -49,8 +50,10 @@ _VARIANCE_FLOOR_PX2 = 0.02**2
 
 
 @dataclass(frozen=True)
-class GapPairConfig:
+class GapPairConfig(FromTable):
     """How corners across narrow gaps are solved again (``[reconstruction.gaps]``)."""
+
+    TABLE: ClassVar[str] = "reconstruction.gaps"
 
     enabled: bool = True
     # A column gap narrower than this in an image is read by its centre only. The detector's
@@ -65,11 +68,6 @@ class GapPairConfig:
             raise ValueError(
                 "gaps: max_gap_px must be >= 0, length_sigma_mm > 0 and iterations >= 1"
             )
-
-    @classmethod
-    def from_dict(cls, data: dict) -> GapPairConfig:
-        """Read the settings; unknown keys raise ValueError."""
-        return settings_from_dict(cls, data, "reconstruction.gaps")
 
 
 @dataclass(frozen=True)
@@ -189,9 +187,10 @@ def _pairs_and_lone(
 def _lengths(observed: np.ndarray, design_corners_m: np.ndarray) -> np.ndarray:
     """Give ``(a, b, length_m)`` (L, 3) for each facet's two observed corners on one x side."""
     shape = design_corners_m.shape[:3]
+    observed = observed.reshape(shape)
     out = []
-    for rr, cc, kk in zip(*np.nonzero(observed.reshape(shape)), strict=True):
-        if kk in (0, 1) and observed.reshape(shape)[rr, cc, Y_PARTNER[kk]]:
+    for rr, cc, kk in zip(*np.nonzero(observed), strict=True):
+        if kk in (0, 1) and observed[rr, cc, Y_PARTNER[kk]]:
             a = np.ravel_multi_index((rr, cc, kk), shape)
             b = np.ravel_multi_index((rr, cc, Y_PARTNER[kk]), shape)
             length = np.linalg.norm(
