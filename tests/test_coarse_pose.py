@@ -44,6 +44,15 @@ def _grey(index: int):
     return grey_from_bytes(render_image(_scene(), index), f"view {index}")
 
 
+def _reduced_view(index: int):
+    """Give the scene, the view's true pose, the reduced camera and its distance map."""
+    scene, grey = _scene(), _grey(index)
+    truth = scene.cam_from_world[index]
+    camera = scene.camera.scaled(grey.factor)
+    vanishing = camera.matrix() @ truth.rotation[:, 1]
+    return scene, truth, camera, _DistanceMap(edge_distance_map(grey.reduced, 30.0, vanishing))
+
+
 def _corner_error_px(camera: Camera, design, pose: Rigid3, truth: Rigid3) -> float:
     """Median full-resolution distance (px) of the corners, after the best column shift."""
     corners = design.corners_m().reshape(-1, 3)
@@ -80,11 +89,7 @@ def test_perturbed_prior_is_brought_to_the_true_pose(shift_m, turn_deg):
 
 
 def test_refinement_keeps_the_true_pose_and_recovers_a_small_offset():
-    scene, grey = _scene(), _grey(1)
-    truth = scene.cam_from_world[1]
-    camera = scene.camera.scaled(grey.factor)
-    vanishing = camera.matrix() @ truth.rotation[:, 1]
-    dmap = _DistanceMap(edge_distance_map(grey.reduced, 30.0, vanishing))
+    scene, truth, camera, dmap = _reduced_view(1)
     model = _Model.of(scene.design, 8)
     start = _perturbed(truth, np.array([0.03, -0.02, 0.04]), np.array([0.3, -0.2, 0.2]))
     refined, cost_px = _refine(camera, start, model, dmap, 12.0)
@@ -177,11 +182,7 @@ def test_basins_compare_only_the_points_in_the_picture():
 
 
 def test_refining_in_a_batch_gives_each_pose_as_alone():
-    scene, grey = _scene(), _grey(1)
-    truth = scene.cam_from_world[1]
-    camera = scene.camera.scaled(grey.factor)
-    vanishing = camera.matrix() @ truth.rotation[:, 1]
-    dmap = _DistanceMap(edge_distance_map(grey.reduced, 30.0, vanishing))
+    scene, truth, camera, dmap = _reduced_view(1)
     model = _Model.of(scene.design, 4)
     starts = [
         truth,
