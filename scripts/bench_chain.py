@@ -29,12 +29,17 @@ PIXEL_NOISE_PX = (0.1, 0.3)
 TRIALS = 3
 
 
-def chain_scores(preset: str, noise_px: float, trials: int = TRIALS) -> dict:
-    """Give the mean score of ``trials`` noise draws of one preset, pixels to analysis."""
+def _flight(preset: str):
+    """Give a preset's scene, its truth.json and its noisy pose priors by image name."""
     config, folder = load_scene(preset)
     scene = build_scene(config, folder)
-    truth = truth_dict(scene)
     priors = dict(zip(scene.image_names, scene.prior_cam_from_world, strict=True))
+    return scene, truth_dict(scene), priors
+
+
+def chain_scores(preset: str, noise_px: float, trials: int = TRIALS) -> dict:
+    """Give the mean score of ``trials`` noise draws of one preset, pixels to analysis."""
+    scene, truth, priors = _flight(preset)
     scores, seconds = [], []
     for trial in range(trials):
         obs = truth_observations(truth, noise_px, np.random.default_rng([trial, 7]))
@@ -64,10 +69,7 @@ def design_width_scores(preset: str, noise_px: float = 0.1) -> dict:
     The detector's bias under blur (recon.gap_pairs): truth pixels plus noise, then each
     narrow column gap's width set to the design's about its true centre line.
     """
-    config, folder = load_scene(preset)
-    scene = build_scene(config, folder)
-    truth = truth_dict(scene)
-    priors = dict(zip(scene.image_names, scene.prior_cam_from_world, strict=True))
+    scene, truth, priors = _flight(preset)
     obs = truth_observations(truth, noise_px, np.random.default_rng([0, 7]))
     obs = with_design_gap_widths(obs, scene.camera, scene.design, scene.cam_from_world)
     out = {}
