@@ -16,10 +16,19 @@ within a pixel, and on a blurred, noisy, cloud-lit image (et150-hard) only a thi
 the true corners are, so corner counts tied between offsets even from the true pose;
 the edges' evidence separated the true offset from its neighbours by 20 to 30 edges of
 about 220 on the same views, and by 45 on et150-orbit.
+
+A collector repeats by whole modules too: on an image that shows neither of its ends, the
+grid moved by a module (seven ET-150 columns, 12.27 m) shows every edge where the true one
+does, module gaps included, and the offsets next to the fitted one never reach it. The
+best offset moved by whole modules is tested as well, as far as the prior allows: where
+the image cannot tell those apart, the prior alone can. (et150-lawnmower's view 13, with
+a prior 4.8 m off, was labelled a whole module off with confidences of 0.99: every id
+wrong.)
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +39,8 @@ from recon.design import TroughDesign
 from recon.measure_pass import measure_pass
 from recon.predict import PredictConfig
 from recon.transforms import Rigid3
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -53,7 +64,8 @@ class ColumnVerdict:
     Attributes
     ----------
     shift : int
-        Best column offset relative to the pose tested (0: the pose is right).
+        Best column offset relative to the pose tested (0: the pose is right); apply it
+        with :func:`moved_along_y` and ``offset_m``.
     counts : dict
         Corners agreeing with each offset.
     scores : dict
@@ -68,6 +80,7 @@ class ColumnVerdict:
     ambiguous: bool
     message: str
     scores: dict[int, float] = field(default_factory=dict)
+    offset_m: float = 0.0  # the move along y that relabels the grid by ``shift`` columns
 
 
 def column_pitch_m(design: TroughDesign) -> float:
@@ -79,7 +92,32 @@ def column_pitch_m(design: TroughDesign) -> float:
 
 def shifted(pose: Rigid3, shift: int, pitch_m: float) -> Rigid3:
     """Give ``pose`` with the design moved by ``shift`` columns: column c drawn at c + shift."""
-    return pose * Rigid3(np.eye(3), np.array([0.0, shift * pitch_m, 0.0]))
+    return moved_along_y(pose, shift * pitch_m)
+
+
+def moved_along_y(pose: Rigid3, offset_m: float) -> Rigid3:
+    """Give ``pose`` with the design moved by ``offset_m`` along its y axis (the camera's
+    centre moves by ``-offset_m``)."""
+    return pose * Rigid3(np.eye(3), np.array([0.0, offset_m, 0.0]))
+
+
+def module_period(design: TroughDesign) -> tuple[int, float]:
+    """Give the fewest columns by which the design's layout repeats, and that move (m).
+
+    Returns
+    -------
+    (int, float)
+        k and offset_m such that every column c with a column c + k has it ``offset_m``
+        further along y, with the same extent (to a millimetre); (0, 0.0) if none does.
+        1 for a single module of evenly spaced facets; a collector's columns per module
+        (7 for ET-150) when its module gaps are wider than its facet gaps.
+    """
+    y = design.y_edges_m
+    for k in range(1, design.n_cols):
+        moved = y[k:] - y[:-k]  # (C - k, 2)
+        if np.ptp(moved) <= 1e-3:
+            return k, float(moved.mean())
+    return 0, 0.0
 
 
 @dataclass(frozen=True)
@@ -160,47 +198,74 @@ def column_verdict(
     # module gap) whose edges the image does not show; hidden edges count against every
     # labelling alike.
     support: dict[int, _Support] = {}
+    offsets_m = {k: k * pitch for k in range(-config.shifts, config.shifts + 1)}
     todo = [-1, 0, 1]
     while todo:
         for k in todo:
             support[k] = _count(
-                image, camera, design, shifted(pose, k, pitch), noise, config, predict_config,
-                corner_config,
+                image, camera, design, moved_along_y(pose, offsets_m[k]), noise, config,
+                predict_config, corner_config,
             )  # fmt: skip
         top = max(support, key=lambda k: (support[k].score, -abs(k)))
         nxt = top + (1 if top > 0 else -1)
         todo = [nxt] if top != 0 and nxt not in support and abs(nxt) <= config.shifts else []
+    centre_y = pose.centre()[1]
+    prior_y = prior.centre()[1]
+
+    def prior_off(k: int) -> float:
+        return prior_off_m(offsets_m[k])
+
+    def prior_off_m(offset_m: float) -> float:
+        # Moving the design by offset_m along y moves the camera by -offset_m.
+        return abs(centre_y - offset_m - prior_y) / max(prior_sigma_m, 1e-9)
+
+    # The grid moved by a whole module shows what the fitted one shows: those offsets are
+    # scored too (by the module's exact move), unless the prior rules them out against
+    # the best one so far.
+    top = max(support, key=lambda k: (support[k].score, -abs(k)))
+    period, period_m = module_period(design)
+    if period > 1:
+        for sign in (-1, 1):
+            for m in range(1, design.n_cols // period + 1):
+                k = top + sign * m * period
+                offset = offsets_m[top] + sign * m * period_m
+                if prior_off_m(offset) - prior_off(top) >= config.prior_sigmas:
+                    break
+                if k in support and abs(offsets_m[k] - offset) <= 1e-3:
+                    continue
+                offsets_m[k] = offset
+                support[k] = _count(
+                    image, camera, design, moved_along_y(pose, offset), noise, config,
+                    predict_config, corner_config,
+                )  # fmt: skip
     counts = {k: s.explained for k, s in support.items()}
     scores = {k: round(s.score, 1) for k, s in support.items()}
-    best = max(support, key=lambda k: (support[k].score, -abs(k)))
+    log.debug(
+        "column offsets (score, prior sigmas): %s",
+        {k: (scores[k], round(prior_off(k), 1)) for k in sorted(scores)},
+    )
+    top = max(support, key=lambda k: (support[k].score, -abs(k)))
+    # Which borderline edges a labelling shows is noise; the more edges go unseen, the
+    # more the score can move by chance.
+    unseen = support[top].edges - support[top].shown
+    margin = max(config.min_margin, config.noise_z * np.sqrt(unseen + 1.0))
+    # Of the offsets the image cannot tell from the best, the prior's nearest is taken;
+    # any other it does not rule out makes the image ambiguous.
+    tied = [k for k in scores if scores[k] > scores[top] - margin]
+    best = min(tied, key=lambda k: (prior_off(k), -support[k].score, abs(k)))
     if counts[best] < config.min_count:
         return ColumnVerdict(
             best, counts, True,
             f"grid not confirmed: no column offset explains more than {max(counts.values())}"
-            " corners", scores,
+            " corners", scores, offsets_m[best],
         )  # fmt: skip
-    # Which borderline edges a labelling shows is noise; the more edges go unseen, the
-    # more the score can move by chance.
-    unseen = support[best].edges - support[best].shown
-    margin = max(config.min_margin, config.noise_z * np.sqrt(unseen + 1.0))
-    centre = pose.centre()
-    prior_y = prior.centre()[1]
-
-    def prior_off(k: int) -> float:
-        # Shifting the design by k columns moves the camera by -k pitches along y.
-        return abs(centre[1] - k * pitch - prior_y) / max(prior_sigma_m, 1e-9)
-
-    rivals = [
-        k for k in scores
-        if k != best and scores[k] > scores[best] - margin
-        and prior_off(k) - prior_off(best) < config.prior_sigmas
-    ]  # fmt: skip
+    rivals = [k for k in tied if k != best and prior_off(k) - prior_off(best) < config.prior_sigmas]
     if rivals:
         return ColumnVerdict(
             best, counts, True,
             f"column offset ambiguous: offsets {sorted(rivals)} score"
             f" {[scores[k] for k in sorted(rivals)]} against {scores[best]} (facet edges shown"
             f" less not shown, margin {margin:.0f}), and the prior ({prior_sigma_m:.1f} m)"
-            " cannot tell them apart", scores,
+            " cannot tell them apart", scores, offsets_m[best],
         )  # fmt: skip
-    return ColumnVerdict(best, counts, False, "", scores)
+    return ColumnVerdict(best, counts, False, "", scores, offsets_m[best])

@@ -46,7 +46,13 @@ from detect.settings import settings_from_dict
 from recon.camera import Camera
 from recon.clicks import CLICK_METHOD, pose_from_clicks
 from recon.coarse_pose import CoarseConfig, coarse_pose
-from recon.column_check import ColumnConfig, column_pitch_m, column_verdict, shifted
+from recon.column_check import (
+    ColumnConfig,
+    column_pitch_m,
+    column_verdict,
+    moved_along_y,
+    shifted,
+)
 from recon.cross_check import cross_check
 from recon.design import TroughDesign
 from recon.measure_pass import contour_pass, measure_pass, quick
@@ -312,7 +318,8 @@ def _from_prior(
         return verdict.message
     if verdict.shift != 0:
         log.debug("%s: grid moved by %d columns", name, verdict.shift)
-        fine = _fine(grey, camera, design, shifted(fine[0], verdict.shift, pitch), noise, config)
+        moved = moved_along_y(fine[0], verdict.offset_m)
+        fine = _fine(grey, camera, design, moved, noise, config)
     return fine
 
 

@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parent.parent / "out" / "bench_detect"
 VIEWS = {
     "small-fast": (0, 1, 2, 3),
     "et150-orbit": (0, 3, 5, 7, 10, 13),
-    "et150-lawnmower": (0, 3, 4, 8, 12, 15),
+    "et150-lawnmower": (0, 1, 3, 4, 8, 12, 13, 15),
     "et150-hard": (0, 2, 5, 9, 12),
 }
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,10 +11,16 @@ from detect_fixtures import SMALL_SCENE, config_for, score, small_scene
 
 from detect.preprocess import ImageReadError, grey_from_bytes, noise_sigma, read_grey
 from recon.cli import main
-from recon.column_check import column_pitch_m, column_verdict, shifted
+from recon.column_check import (
+    column_pitch_m,
+    column_verdict,
+    module_period,
+    moved_along_y,
+    shifted,
+)
 from recon.detect_image import detect_image
 from scenes.config import scene_from_dict
-from scenes.scene import render_image, write_scene
+from scenes.scene import build_scene, render_image, write_scene
 
 
 def _errors(scene, index: int, tmp_path) -> tuple[np.ndarray, int, int, str]:
@@ -63,6 +70,63 @@ def test_column_check_undoes_a_whole_column_shift(tmp_path, columns):
     # The true labelling's edges are all shown; the others' are not by a column's worth.
     true_score = verdict.scores[-columns]
     assert all(true_score > v for k, v in verdict.scores.items() if k != -columns)
+
+
+@pytest.fixture(scope="module")
+def collector_view(tmp_path_factory):
+    """Give a collector of five small modules 0.3 m apart, its view 0 (grey) and the
+    layout's repeat: the view shows columns 5 to 9, neither end of the collector."""
+    folder = tmp_path_factory.mktemp("collector")
+    design = folder / "collector.toml"
+    design.write_text(
+        (Path(__file__).parent.parent / "recon" / "designs" / "small.toml").read_text()
+        + "\n[module]\nlength = 1.84\ngap = 0.3\ncount = 5\n"
+    )
+    data = {
+        **SMALL_SCENE,
+        "design": str(design),
+        "flight": {**SMALL_SCENE["flight"], "radius_m": 0.3},
+    }
+    scene = build_scene(scene_from_dict(data))
+    grey = grey_from_bytes(render_image(scene, 0), "view 0")
+    return scene, grey, module_period(scene.design)
+
+
+def _module_verdict(collector_view, pose, prior_sigma_m):
+    scene, grey, _ = collector_view
+    return column_verdict(
+        grey.full, scene.camera, scene.design, pose, scene.cam_from_world[0], prior_sigma_m,
+        noise_sigma(grey.full), corner_config=config_for(scene).corners,
+    )  # fmt: skip
+
+
+def test_module_period_is_the_columns_of_a_module(collector_view):
+    scene, _, (period, period_m) = collector_view
+    assert scene.design.n_cols == 15
+    assert period == 3
+    assert period_m == pytest.approx(2.14)  # 1.84 m of facets and a 0.3 m gap
+    assert module_period(small_scene().design) == (1, pytest.approx(0.62))
+
+
+def test_column_check_undoes_a_whole_module_shift(collector_view):
+    # The grid a module off shows every edge the true one does (module gaps included),
+    # three columns away from the fitted offset: only the prior (0.5 m) can tell.
+    scene, _, (period, period_m) = collector_view
+    verdict = _module_verdict(collector_view, moved_along_y(scene.cam_from_world[0], period_m), 0.5)
+    assert not verdict.ambiguous, verdict.message
+    assert verdict.shift == -period
+    assert verdict.offset_m == pytest.approx(-period_m)
+    assert verdict.scores[-period] == verdict.scores[0]  # the image cannot tell them apart
+
+
+def test_a_module_shift_the_prior_cannot_rule_out_drops_the_image(collector_view):
+    scene, _, (period, _) = collector_view
+    sharp = _module_verdict(collector_view, scene.cam_from_world[0], 0.5)
+    assert not sharp.ambiguous and sharp.shift == 0
+    assert period not in sharp.scores  # 2.14 m is 4.3 sigmas off: not even tried
+    loose = _module_verdict(collector_view, scene.cam_from_world[0], 2.0)
+    assert loose.ambiguous
+    assert "ambiguous" in loose.message and str(period) in loose.message
 
 
 @pytest.mark.parametrize(
