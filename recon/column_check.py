@@ -81,6 +81,9 @@ class ColumnVerdict:
     message: str
     scores: dict[int, float] = field(default_factory=dict)
     offset_m: float = 0.0  # the move along y that relabels the grid by ``shift`` columns
+    # Ambiguous between labellings: the moves of each (``offset_m`` first), for a flight
+    # to tell them apart by what its other images make of the corners (recon.tied_ids).
+    tied_offsets_m: tuple[float, ...] = ()
 
 
 def column_pitch_m(design: TroughDesign) -> float:
@@ -267,5 +270,6 @@ def column_verdict(
             f" {[scores[k] for k in sorted(rivals)]} against {scores[best]} (facet edges shown"
             f" less not shown, margin {margin:.0f}), and the prior ({prior_sigma_m:.1f} m)"
             " cannot tell them apart", scores, offsets_m[best],
+            tuple(offsets_m[k] for k in [best, *sorted(rivals)]),
         )  # fmt: skip
     return ColumnVerdict(best, counts, False, "", scores, offsets_m[best])

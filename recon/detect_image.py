@@ -147,6 +147,10 @@ class ImageDetection:
     ids_by_convention : bool
         With no prior, the ids along the trough or the half turn are a convention of this
         image alone (see recon.no_prior), not consistent across views.
+    alternatives : tuple of Observations
+        Skipped as ambiguous: the corners under each labelling the image and the prior
+        cannot tell apart, the likeliest first (a flight may settle them:
+        recon.tied_ids).
     """
 
     observations: Observations
@@ -155,6 +159,16 @@ class ImageDetection:
     pnp_rms_px: float = float("nan")
     note: str = ""
     ids_by_convention: bool = False
+    alternatives: tuple[Observations, ...] = ()
+
+
+@dataclass(frozen=True)
+class _Tied:
+    """Labellings of one image that neither it nor its prior tells apart: the measuring
+    passes' result under each (the prior's nearest first), and why."""
+
+    message: str
+    fines: tuple[tuple[Rigid3, Prediction, CornerMeasurements], ...]
 
 
 def _fine(
@@ -291,8 +305,9 @@ def detect_image(
 def _from_prior(
     grey: GreyImage, camera: Camera, design: TroughDesign, prior: Rigid3, noise: float,
     config: DetectConfig, name: str,
-) -> tuple[Rigid3, Prediction, CornerMeasurements] | str:  # fmt: skip
-    """Give the measuring passes' result from a drone prior, the column offset tested."""
+) -> tuple[Rigid3, Prediction, CornerMeasurements] | _Tied | str:  # fmt: skip
+    """Give the measuring passes' result from a drone prior, the column offset tested
+    (each tied labelling's where the image and the prior cannot tell them apart)."""
     coarse_config = replace(config.coarse, prior_sigma_m=config.prior_sigma_m)
     coarse = coarse_pose(grey.reduced, grey.factor, camera, design, prior, coarse_config)
     if coarse.pose is None:
@@ -314,6 +329,10 @@ def _from_prior(
         grey.full, camera, design, fine[0], prior, config.prior_sigma_m, noise, config.columns,
         whole_edges, quick(config.corners),
     )  # fmt: skip
+    if verdict.ambiguous and verdict.tied_offsets_m:
+        fines = (_fine(grey, camera, design, moved_along_y(fine[0], m), noise, config)
+                 for m in verdict.tied_offsets_m)  # fmt: skip
+        return _Tied(verdict.message, tuple(f for f in fines if not isinstance(f, str)))
     if verdict.ambiguous:
         return verdict.message
     if verdict.shift != 0:
@@ -388,7 +407,11 @@ def _detect(
         fine = _fine(grey, camera, design, found.pose, noise, config)
     else:
         fine = _from_prior(grey, camera, design, prior, noise, config, name)
-    if not isinstance(fine, str):
+    if isinstance(fine, _Tied):
+        found = (_finish(grey, camera, design, f, noise, config, name, method) for f in fine.fines)
+        alternatives = tuple(r.observations for r in found if not r.skipped)
+        result = ImageDetection(empty, None, fine.message, alternatives=alternatives)
+    elif not isinstance(fine, str):
         result = _finish(grey, camera, design, fine, noise, config, name, method)
         result = replace(result, note=note, ids_by_convention=by_convention)
         # Clicked ids are taken as given: the check is of the drone prior's path.

@@ -23,6 +23,7 @@ from recon.job import ImageResult, Parallel, detect_flight
 from recon.job_config import JobConfig
 from recon.pipeline import ReconstructionError, reconstruct_from_observations
 from recon.reconstruction import Reconstruction
+from recon.tied_ids import settle
 from recon.tracks import tracks_from_observations
 from recon.transforms import Rigid3
 
@@ -103,8 +104,7 @@ def run_flight(
     )  # fmt: skip
     timings["detect_s"] = time.perf_counter() - start
     observations = Observations.concatenate([d.observations for d in detections])
-    write_atomic(out / "observations.csv", observations.to_csv())
-    skipped = [{"image": d.image, "reason": d.skipped} for d in detections if d.skipped]
+    skipped = {d.image: d.skipped for d in detections if d.skipped}
     log.info(
         "%d corners in %d of %d images (%d skipped)",
         len(observations), len(images) - len(skipped), len(images), len(skipped),
@@ -115,9 +115,16 @@ def run_flight(
         reconstruction = reconstruct_from_observations(
             observations, camera, design, priors or None, config.pipeline
         )
+        tied = [d for d in detections if d.alternatives]
+        if tied and config.tied_ids.enabled:
+            observations, reconstruction = _settle_tied(
+                tied, observations, reconstruction, skipped, priors, config
+            )
     except ReconstructionError as exc:
         raise InputError(f"{images[0].parent}: the flight cannot be reconstructed: {exc}") from None
     timings["reconstruct_s"] = time.perf_counter() - start
+    write_atomic(out / "observations.csv", observations.to_csv())
+    skipped = [{"image": name, "reason": reason} for name, reason in skipped.items()]
     done = {s["image"] for s in skipped}
     skipped += [s for s in reconstruction.skipped_images if s["image"] not in done]
     reconstruction = replace(reconstruction, skipped_images=skipped)
@@ -131,6 +138,37 @@ def run_flight(
     _write_colmap_model(out / "colmap", reconstruction)
     timings["write_s"] = time.perf_counter() - start
     return FlightOutcome(reconstruction, analysis, detections, timings)
+
+
+def _settle_tied(
+    tied: list[ImageResult],
+    observations: Observations,
+    reconstruction: Reconstruction,
+    skipped: dict[str, str],
+    priors: dict[str, Rigid3],
+    config: JobConfig,
+) -> tuple[Observations, Reconstruction]:
+    """Give the flight with the ambiguous images the block settles (recon.tied_ids), and
+    adjusted again; ``skipped`` loses those and says why of the others."""
+    settled, left_out, taken = [], [], []
+    for result in tied:
+        verdict = settle(reconstruction, result.alternatives, config.tied_ids)
+        if verdict.chosen is None:
+            skipped[result.image] = f"{skipped[result.image]}; {verdict.message}"
+            left_out.append(result.image)
+            continue
+        log.info("%s: %s", result.image, verdict.message)
+        del skipped[result.image]
+        settled.append(result.image)
+        taken.append(result.alternatives[verdict.chosen])
+    if taken:
+        observations = Observations.concatenate([observations, *taken])
+        reconstruction = reconstruct_from_observations(
+            observations, reconstruction.camera, reconstruction.design, priors or None,
+            config.pipeline,
+        )  # fmt: skip
+    stats = {**reconstruction.stats, "tied_ids": {"settled": settled, "left_out": left_out}}
+    return observations, replace(reconstruction, stats=stats)
 
 
 def _write_colmap_model(folder: Path, reconstruction: Reconstruction) -> None:

@@ -52,6 +52,8 @@ class ImageResult:
     note: str = ""  # what a user should know of an image that was used
     unreadable: bool = False  # the file could not be read or decoded
     ids_by_convention: bool = False  # no prior: ids are this image's convention alone
+    # Skipped as ambiguous: the corners under each labelling it could not tell apart.
+    alternatives: tuple[Observations, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -155,9 +157,13 @@ def detect_task(task: DetectTask) -> ImageResult:
         try:
             stored = json.loads(cache.read_text())
             obs = _observations_of_csv(stored["observations"], name)
+            alternatives = tuple(
+                _observations_of_csv(text, name) for text in stored.get("alternatives", ())
+            )
             return ImageResult(
                 name, obs, stored["skipped"], stored["seconds"], True, stored.get("note", ""),
                 stored.get("unreadable", False), stored.get("ids_by_convention", False),
+                alternatives,
             )  # fmt: skip
         except (OSError, ValueError, KeyError):
             log.warning("%s: cached result unreadable, detecting again", name)
@@ -175,7 +181,7 @@ def detect_task(task: DetectTask) -> ImageResult:
             note = f"ids labelled within this image only, not across views ({found.note})"
         result = ImageResult(
             name, found.observations, found.skipped, note=note,
-            ids_by_convention=found.ids_by_convention,
+            ids_by_convention=found.ids_by_convention, alternatives=found.alternatives,
         )  # fmt: skip
         if found.ids_by_convention and not task.keep_convention_ids:
             # Ids that are a convention of one image (no prior: a half turn, or whole
@@ -195,6 +201,7 @@ def detect_task(task: DetectTask) -> ImageResult:
             "unreadable": result.unreadable,
             "ids_by_convention": result.ids_by_convention,
             "observations": result.observations.to_csv(),
+            "alternatives": [a.to_csv() for a in result.alternatives],
         }
         write_atomic(cache, json.dumps(record))
     return result

@@ -12,6 +12,9 @@ Example::
     robust_loss = "huber"
     [reconstruction.gaps]     # recon.gap_pairs.GapPairConfig
     max_gap_px = 3.0
+    [reconstruction.tied_ids] # recon.tied_ids.TiedIdsConfig
+    min_rival_ratio = 2.0
+
     [analysis]                # recon.analysis.AnalysisConfig
     slope_error_mrad = 2.5
 
@@ -30,6 +33,7 @@ from recon.checks import InputError
 from recon.detect_image import DetectConfig
 from recon.gap_pairs import GapPairConfig
 from recon.pipeline import PipelineConfig
+from recon.tied_ids import TiedIdsConfig
 
 _TABLES = {"detection", "reconstruction", "analysis", "colmap_check"}
 
@@ -41,6 +45,7 @@ class JobConfig:
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
     analysis: AnalysisConfig = field(default_factory=AnalysisConfig)
     detection: DetectConfig = field(default_factory=DetectConfig)
+    tied_ids: TiedIdsConfig = field(default_factory=TiedIdsConfig)
 
 
 def load_job_config(path: Path | None) -> JobConfig:
@@ -67,6 +72,7 @@ def load_job_config(path: Path | None) -> JobConfig:
         detection = DetectConfig.from_dict(data.get("detection", {}))
         reconstruction = dict(data.get("reconstruction", {}))
         gaps = GapPairConfig.from_dict(reconstruction.pop("gaps", {}))
+        tied_ids = TiedIdsConfig.from_dict(reconstruction.pop("tied_ids", {}))
         block = BlockConfig.from_dict(reconstruction)
         analysis = AnalysisConfig.from_dict(data.get("analysis", {}), source="analysis")
     except (ValueError, TypeError) as exc:
@@ -75,5 +81,5 @@ def load_job_config(path: Path | None) -> JobConfig:
     if not isinstance(check, bool):
         raise InputError(f"{path}: colmap_check must be true or false")
     return JobConfig(
-        PipelineConfig(block=block, colmap_check=check, gaps=gaps), analysis, detection
+        PipelineConfig(block=block, colmap_check=check, gaps=gaps), analysis, detection, tied_ids
     )

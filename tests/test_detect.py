@@ -301,3 +301,32 @@ def test_detect_and_validate_cli(tmp_path, capsys):
     assert text.count("IMG_0000.png") >= 15
     assert "IMG_9999.png" in (out / "skipped_images.csv").read_text()
     assert list((out / "cache").glob("IMG_0000.png.*.json"))
+
+
+def test_an_ambiguous_image_gives_its_corners_under_each_tied_labelling(collector_view):
+    # Skipped, but measured under the prior's nearest labelling and each one a module off
+    # either way, for the flight to tell apart (recon.tied_ids).
+    scene, grey, (period, _) = collector_view
+    config = replace(config_for(scene), prior_sigma_m=2.0)
+    result = detect_image(
+        grey, "view 0", scene.camera, scene.design, scene.cam_from_world[0], config
+    )
+    assert "ambiguous" in result.skipped and len(result.observations) == 0
+    assert len(result.alternatives) >= 3  # a module either way at least (2 m against 2.14 m)
+    right = score(scene, 0, result.alternatives[0])
+    assert right["wrong"] == 0 and len(right["errs"]) >= 0.8 * right["visible"]
+    assert np.median(right["errs"]) < 0.3
+    first = result.alternatives[0]
+    moves = []
+    for moved in result.alternatives[1:]:
+        # The same corners (the same pixels) under ids whole modules along.
+        d = np.linalg.norm(moved.uv_px[:, None] - first.uv_px[None], axis=-1)
+        same = d.argmin(axis=1)
+        close = d.min(axis=1) < 0.5
+        assert close.mean() > 0.8
+        assert np.array_equal(moved.row[close], first.row[same[close]])
+        assert np.array_equal(moved.corner[close], first.corner[same[close]])
+        move = np.unique(moved.col[close] - first.col[same[close]])
+        assert len(move) == 1 and move[0] != 0 and move[0] % period == 0
+        moves.append(int(move[0]))
+    assert -period in moves and period in moves

@@ -1,0 +1,152 @@
+"""Images whose ids neither they nor their prior settle, settled by the rest of the flight.
+
+A collector repeats by whole modules and a consumer drone's GNSS is good to metres, so an
+image that shows neither end of a collector fits the grid a module off as well as the
+right one, and its prior may not rule either out (recon.column_check): detection then
+skips it and gives its corners under each labelling. The flight's other images fix the
+corners in 3D. Under the right labelling an image's corners land on the points they are,
+to about the block's own residuals; under a wrong one on another module's corners, which
+differ from them by the facets' own errors (millimetres). On et150-lawnmower's view 13,
+resected against the block of the other views: median residual 0.10 px (RMS 0.19) under
+the right labelling, 0.60 px (RMS 0.74) a module off; the block's own median was 0.10.
+
+An image is settled only when one labelling fits about as well as the block fits itself
+and each other one clearly worse, every one tested on corners the block has; otherwise
+it stays out. Near-perfect facets differ too little between modules to tell, and those
+images stay out: a wrong id is the worst outcome.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from detect.observations import Observations
+from detect.settings import FromTable
+from recon.reconstruction import Reconstruction
+from recon.robust_pnp import robust_pnp
+from recon.triangulate import pnp_pose
+
+
+@dataclass(frozen=True)
+class TiedIdsConfig(FromTable):
+    """How the flight settles images skipped as ambiguous (``[reconstruction.tied_ids]``)."""
+
+    TABLE: ClassVar[str] = "reconstruction.tied_ids"
+
+    enabled: bool = True
+    min_corners: int = 12  # of a labelling's corners, the block must have this many
+    # The right labelling's median residual, at most this times the block's own median
+    # (a labelling that fits a badly placed part of the block is no answer) ...
+    max_block_ratio: float = 4.0
+    floor_px: float = 0.05  # ... or this (px), the larger: noise-free blocks fit to zero
+    # ... and every other labelling's at least this times the chosen one's.
+    min_rival_ratio: float = 2.0
+    huber_px: float = 1.0  # robust resection
+
+    def __post_init__(self) -> None:
+        if (
+            self.min_corners < 6
+            or self.max_block_ratio <= 1
+            or self.min_rival_ratio <= 1
+            or self.floor_px < 0
+        ):
+            raise ValueError(
+                "tied_ids: min_corners must be >= 6, max_block_ratio and min_rival_ratio > 1,"
+                " floor_px >= 0"
+            )
+
+
+@dataclass(frozen=True)
+class TiedVerdict:
+    """What the block makes of one image's labellings.
+
+    Attributes
+    ----------
+    chosen : int or None
+        Index of the labelling taken; None when the block does not settle it.
+    median_px : tuple of float
+        Each labelling's median resection residual (px); NaN where the block has too few
+        of its corners.
+    message : str
+        Why, in a line.
+    """
+
+    chosen: int | None
+    median_px: tuple[float, ...]
+    message: str
+
+
+def block_median_px(reconstruction: Reconstruction) -> float:
+    """Give the median reprojection residual (px) of the adjustment's inliers."""
+    residuals = np.linalg.norm(reconstruction.residuals_px[reconstruction.inlier], axis=1)
+    return float(np.median(residuals)) if len(residuals) else float("nan")
+
+
+def resection_median_px(
+    reconstruction: Reconstruction, observations: Observations, config: TiedIdsConfig
+) -> float:
+    """Give the median residual (px) of ``observations`` (one image) resected against the
+    block's corners seen in two views or more; NaN when fewer than ``min_corners`` are."""
+    rec = reconstruction
+    r, c, k = observations.row, observations.col, observations.corner
+    inside = (r >= 0) & (r < rec.design.n_rows) & (c >= 0) & (c < rec.design.n_cols)
+    r, c, k, uv = r[inside], c[inside], k[inside], observations.uv_px[inside]
+    points = rec.corners_trough_m[r, c, k]  # (n, 3)
+    known = np.isfinite(points).all(axis=1) & (rec.corner_views[r, c, k] >= 2)
+    if known.sum() < config.min_corners:
+        return float("nan")
+    start, _ = pnp_pose(rec.camera, points[known], uv[known])
+    if start is None:
+        return float("inf")
+    pose, residual_px = robust_pnp(rec.camera, points[known], uv[known], start, config.huber_px)
+    if pose is None:
+        return float("inf")
+    return float(np.median(residual_px))
+
+
+def settle(
+    reconstruction: Reconstruction,
+    alternatives: tuple[Observations, ...],
+    config: TiedIdsConfig = TiedIdsConfig(),
+) -> TiedVerdict:
+    """Give the labelling of one image the block supports, if it clearly supports one.
+
+    Parameters
+    ----------
+    reconstruction : Reconstruction
+        The flight without this image.
+    alternatives : tuple of Observations
+        The image's corners under each labelling it could not tell apart.
+    """
+    medians = tuple(resection_median_px(reconstruction, a, config) for a in alternatives)
+    shown = ", ".join(f"{m:.2f}" for m in medians)
+    if len(medians) < 2:
+        return TiedVerdict(None, medians, "fewer than two labellings to compare")
+    if not np.isfinite(medians).all():
+        return TiedVerdict(
+            None, medians,
+            f"the flight's other images do not hold the corners of every labelling"
+            f" (median residuals {shown} px)",
+        )  # fmt: skip
+    order = np.argsort(medians)
+    best, second = medians[order[0]], medians[order[1]]
+    block = block_median_px(reconstruction)
+    if not best <= max(config.max_block_ratio * block, config.floor_px):
+        return TiedVerdict(
+            None, medians,
+            f"no labelling fits the flight's corners (median residuals {shown} px, the"
+            f" block's {block:.2f})",
+        )  # fmt: skip
+    if not second >= config.min_rival_ratio * best:
+        return TiedVerdict(
+            None, medians,
+            f"the flight's corners fit its labellings alike (median residuals {shown} px)",
+        )  # fmt: skip
+    return TiedVerdict(
+        int(order[0]), medians,
+        f"labelling settled by the flight's other images (median residuals {shown} px,"
+        f" the block's {block:.2f})",
+    )  # fmt: skip
