@@ -1,0 +1,63 @@
+"""The whole job on a collector flight against its truth: canting, corners, images used.
+
+Renders et150-lawnmower once into out/scenes/ (three ET-150 modules, 16 views at 10 to
+12 m in two strips, priors about 2 m off: each image shows only part of the collector, so
+its ids rest on the prior and on the rest of the flight), then runs the job as
+``troughscan reconstruct`` would (one worker, no cache) and scores it against truth.json.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import tempfile
+import time
+from pathlib import Path
+
+from bench_job import rendered
+
+from recon.analysis.score import score_against_truth
+from recon.camera import load_camera
+from recon.commands.detect import read_poses_csv
+from recon.design import load_design
+from recon.files import list_images
+from recon.flight import run_flight
+from recon.job import Parallel
+
+SCENE = "et150-lawnmower"
+
+
+def run() -> dict:
+    """Give flight_canting_rmse_mrad, flight_canting_z_score, flight_corners_rms_mm, the
+    images used, settled by the flight (recon.tied_ids) and left out, and the time."""
+    logging.getLogger("recon").setLevel(logging.ERROR)
+    folder = rendered(SCENE)
+    truth = json.loads((folder / "truth.json").read_text())
+    images = list_images(folder / "images")
+    camera = load_camera(folder / "camera.json")
+    design = load_design(folder / "trough.toml")
+    priors = read_poses_csv(folder / "poses.csv")
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        outcome = run_flight(
+            images, camera, design, priors, Path(out), Parallel(workers=1, progress=False)
+        )
+        seconds = time.perf_counter() - start
+    rec = outcome.reconstruction
+    score = score_against_truth(outcome.analysis, rec, truth)
+    tied = rec.stats.get("tied_ids", {"settled": [], "left_out": []})
+    return {
+        "flight_scene": SCENE,
+        "flight_canting_rmse_mrad": score["canting_rmse_mrad"],
+        "flight_canting_z_score": score["canting_z_score_rms"],
+        "flight_corners_rms_mm": round(score["corners_rms_mm"], 3),
+        "flight_images": len(images),
+        "flight_images_used": len(images) - len(rec.skipped_images),
+        "flight_images_settled_by_flight": len(tied["settled"]),
+        "flight_skipped": [f"{s['image']}: {s['reason']}" for s in rec.skipped_images],
+        "flight_s": round(seconds, 1),
+    }
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(), indent=2))
