@@ -93,6 +93,15 @@ class CornerConfig:
     min_contrast_sigma: float = 2.5
     outlier_sigma: float = 3.0  # robust rejection of single profiles
     min_scale_px: float = 0.15  # floor of the robust scale (quantisation, JPEG)
+    # The reported pass (recon.measure_pass) measures each corner again from a longer
+    # stretch of its edges, this far (px) and this share of each edge with this many
+    # profiles, and keeps the reading with the smaller standard error (0 px: not). The
+    # first 60 px of an edge carry too few profiles for a faint or noisy edge: its line
+    # wanders by a third of a pixel (et150-hard); the longer line averages more of it,
+    # while the short one stays where the long runs into a shadow, a support or a bend.
+    long_reach_px: float = 150.0
+    long_share: float = 0.45
+    long_samples: int = 20
 
 
 @dataclass(frozen=True)
@@ -127,6 +136,37 @@ class CornerMeasurements:
     contrast_sigma: np.ndarray
     shift_px: np.ndarray
     edge_support: np.ndarray
+
+    def subset(self, index: np.ndarray) -> CornerMeasurements:
+        """Give the corners ``index`` (bool mask or integer indices) alone."""
+        return CornerMeasurements(**{f: getattr(self, f)[index] for f in self.__dataclass_fields__})
+
+    def with_rows(
+        self, rows: np.ndarray, other: CornerMeasurements, which: np.ndarray
+    ) -> CornerMeasurements:
+        """Give these measurements with corners ``rows`` (M,) replaced by ``other``'s
+        ``which`` (M,)."""
+
+        def put(mine: np.ndarray, theirs: np.ndarray) -> np.ndarray:
+            out = mine.copy()
+            out[rows] = theirs[which]
+            return out
+
+        return CornerMeasurements(
+            **{f: put(getattr(self, f), getattr(other, f)) for f in self.__dataclass_fields__}
+        )
+
+
+def better_reading(first: CornerMeasurements, second: CornerMeasurements) -> np.ndarray:
+    """Tell where ``second`` is the better reading of the same N corners, (N,) bool: found
+    where ``first`` is not, or with the smaller standard error where both are.
+
+    The standard error comes from each edge line's residuals and its profiles' spread
+    along the edge (:func:`_fit_edges`): a longer stretch that follows the edge lowers it,
+    one that runs into a shadow or a bend raises it with the residuals.
+    """
+    both = first.found & second.found
+    return second.found & (~first.found | (both & (second.sigma_px < first.sigma_px)))
 
 
 def measure_edges(

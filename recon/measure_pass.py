@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from detect.corners import CornerConfig, CornerMeasurements, refine_corners
+from detect.corners import CornerConfig, CornerMeasurements, better_reading, refine_corners
 from detect.quadrants import ContourConfig, contour_corners
 from recon.camera import Camera
 from recon.design import TroughDesign
@@ -74,13 +74,42 @@ def contour_pass(
 
 
 def quick(corners: CornerConfig) -> CornerConfig:
-    """Give ``corners`` without the edge-model fit and with single profiles: centroids are
-    enough to fix a pose, and cost a fifth."""
+    """Give ``corners`` without the edge-model fit, with single profiles and one stretch of
+    each edge: centroids are enough to fix a pose, and cost a fifth."""
     return replace(
         corners,
         edge_fit=replace(corners.edge_fit, enabled=False),
         profile=replace(corners.profile, strip_px=0.0),
+        long_reach_px=0.0,
     )
+
+
+def _long_stretch(
+    image: np.ndarray, camera: Camera, design: TroughDesign, pose: Rigid3, pred: Prediction,
+    meas: CornerMeasurements, search_px: float, noise: float, corners: CornerConfig,
+    predict_config: PredictConfig,
+) -> CornerMeasurements:  # fmt: skip
+    """Give ``meas`` with each corner read again from a longer stretch of its edges
+    (``corners.long_reach_px``) where that reading is the better one
+    (detect.corners.better_reading)."""
+    longer = replace(
+        predict_config,
+        edge_reach_px=max(predict_config.edge_reach_px, corners.long_reach_px),
+        edge_share=max(predict_config.edge_share, corners.long_share),
+        samples_per_edge=max(predict_config.samples_per_edge, corners.long_samples),
+    )
+    pred_long = predict(camera, design, pose, longer)
+    # Matched by id: the longer edges may leave a corner near the border unpredicted.
+    row_of = {tuple(i): k for k, i in enumerate(pred_long.ids.tolist())}
+    rows_long = np.array([row_of.get(tuple(i), -1) for i in pred.ids.tolist()], np.int64)
+    rows = np.flatnonzero(rows_long >= 0)
+    if not len(rows):
+        return meas
+    again = refine_corners(
+        image, pred_long.query.subset(rows_long[rows]), search_px, noise, corners
+    )
+    which = np.flatnonzero(better_reading(meas.subset(rows), again))
+    return meas.with_rows(rows[which], again, which)
 
 
 def measure_pass(
@@ -97,6 +126,10 @@ def measure_pass(
     if pred is None:
         pred = predict(camera, design, pose, predict_config)
     meas = refine_corners(image, pred.query, search_px, noise, corners)
+    if corners.long_reach_px > 0:
+        meas = _long_stretch(
+            image, camera, design, pose, pred, meas, search_px, noise, corners, predict_config
+        )
     residual = np.full(len(pred), np.inf)
     found = np.flatnonzero(meas.found)
     if len(found) < MIN_PNP_POINTS:

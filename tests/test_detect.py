@@ -19,8 +19,9 @@ from recon.column_check import (
     shifted,
 )
 from recon.detect_image import detect_image
+from recon.measure_pass import measure_pass
 from scenes.config import scene_from_dict
-from scenes.scene import build_scene, render_image, write_scene
+from scenes.scene import build_scene, corner_truth, render_image, write_scene
 
 
 def _errors(scene, index: int, tmp_path) -> tuple[np.ndarray, int, int, str]:
@@ -208,6 +209,32 @@ def test_one_confidence_threshold_sets_what_is_reported():
     key = every.row * 100 + every.col * 4 + every.corner
     pick = np.isin(key, sure.row * 100 + sure.col * 4 + sure.corner)
     np.testing.assert_allclose(every.uv_px[pick], sure.uv_px)
+
+
+def test_a_longer_stretch_of_the_edges_reads_noisy_corners_closer():
+    # Heavy noise and blur: the corners' lines from the first 60 px of their edges wander
+    # (0.13 px median against the truth), from 150 px they wander less (0.09 px).
+    scene = small_scene(noise=0.1, shot_noise=0.05, blur_px=2.0)
+    grey = grey_from_bytes(render_image(scene, 0), "view 0")
+    config = config_for(scene)
+    truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, 0)}
+
+    def errors(long_reach_px: float) -> np.ndarray:
+        corners = replace(config.corners, long_reach_px=long_reach_px)
+        result = measure_pass(
+            grey.full, scene.camera, scene.design, scene.cam_from_world[0], 2.5,
+            noise_sigma(grey.full), corners, config.predict, config.huber_px,
+        )  # fmt: skip
+        out = []
+        for j, key in enumerate(map(tuple, result.pred.ids.tolist())):
+            if result.meas.found[j] and truth[key]["visible"]:
+                out.append(np.hypot(*(result.meas.uv_px[j] - (truth[key]["u"], truth[key]["v"]))))
+        return np.array(out)
+
+    short, longer = errors(0.0), errors(config.corners.long_reach_px)
+    assert len(longer) >= len(short) >= 20
+    assert 0.08 < np.median(short) < 0.2
+    assert 0.03 < np.median(longer) < 0.8 * np.median(short)
 
 
 def _half_turned(scene, observations):

@@ -12,7 +12,7 @@ import pytest
 from scipy.special import erf
 
 from detect.confidence import corner_confidence, facet_agreement_px
-from detect.corners import CornerMeasurements, _clear_reach_px, _nanmedian_rows
+from detect.corners import CornerMeasurements, _clear_reach_px, _nanmedian_rows, better_reading
 from detect.edge_fit import (
     EdgeFitConfig,
     _Step,
@@ -247,6 +247,29 @@ def test_second_look_puts_only_the_rows_asked():
     np.testing.assert_array_equal(out.found, [False, True, False])
     np.testing.assert_array_equal(out.sigma_px, [0.0, 7.0, 0.0])
     np.testing.assert_array_equal(out.edge_support[:, 1], [0.0, 7.0, 0.0])
+
+
+def test_the_better_reading_is_found_or_the_surer_of_two():
+    def meas(sigma_px: list[float]) -> CornerMeasurements:
+        sigma = np.asarray(sigma_px, float)
+        col = np.arange(len(sigma), dtype=float)
+        return CornerMeasurements(
+            uv_px=np.stack([col, col], 1), found=np.isfinite(sigma), sigma_px=sigma,
+            residual_px=col, inlier_share=col, contrast_sigma=col, shift_px=col,
+            edge_support=np.stack([col, col], 1),
+        )  # fmt: skip
+
+    inf = np.inf
+    # Corners: both unfound, only the first found, only the second, both with the second
+    # surer, both with the first surer, both equally sure.
+    first = meas([inf, 0.2, inf, 0.3, 0.1, 0.2])
+    second = meas([inf, inf, 0.4, 0.1, 0.3, 0.2])
+    np.testing.assert_array_equal(
+        better_reading(first, second), [False, False, True, True, False, False]
+    )
+    picked = first.with_rows(np.array([2, 3]), second.subset(np.array([1, 2, 3])), np.array([1, 2]))
+    np.testing.assert_array_equal(picked.sigma_px, [inf, 0.2, 0.4, 0.1, 0.1, 0.2])
+    np.testing.assert_array_equal(picked.found, [False, True, True, True, True, True])
 
 
 def _facets_image(angle_deg: float, noise: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
