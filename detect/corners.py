@@ -83,8 +83,10 @@ class CornerConfig:
     edge_line: EdgeLineConfig = field(default_factory=EdgeLineConfig)
     # Of an edge's profiles, for the edge to count: a gap lit between its facets' levels
     # may show for only its first 40 % from the corner (orbit's outer rim; 0.5 lost 1.3 %
-    # of its corners, and no wrong one came in at 0.3).
-    min_inlier_share: float = 0.4
+    # of its corners, and no wrong one came in at 0.3), and for less of the long stretch
+    # (long_reach_px): 0.3 there kept 1.3 % more of et150-hard's corners, 0.3 % more of
+    # orbit's, no other figure worse. (The short stretch's 10 profiles need min_inliers.)
+    min_inlier_share: float = 0.3
     min_inliers: int = 4  # profiles per edge, at least
     # Gap depth or step height in units of the image's pixel noise. The profiles average
     # a strip of several, so their own noise is lower: 4 lost faint outer edges against
