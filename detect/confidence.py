@@ -21,7 +21,18 @@ presets, et150-hard included; agreement as the detector now gives it, the smalle
 pose's and the facet's, facet_agreement_px: 656 corners, 21 % beyond 0.5 px): p in
 [0.9, 1]: 97 % within 0.5 px (451 corners), [0.8, 0.9): 78 %, [0.5, 0.8): 60 %,
 [0.2, 0.5): 34 %, below 0.2: 15 %. A refit on the even-numbered views calibrated no
-better held out, so the weights stand.
+better held out, so the weights stand. Again with each corner read from the longer of two
+stretches of its edges (detect.corners ``long_reach_px``; 678 corners, 11 % beyond 0.5 px):
+[0.9, 1]: 98 % (558 corners), [0.8, 0.9): 73 %, [0.5, 0.8): 58 %, [0.2, 0.5): 29 %, below
+0.2: 20 %.
+
+On et150-hard alone (its four detected bench views, 417 corners) the model is sure too
+soon: [0.9, 1]: 70 % within 0.5 px (114 corners; 73 % of 88 before the longer stretch),
+[0.5, 0.8): 45 %. There most gaps are narrower than the blur (motion blur 4 px), their
+edges are read with the design's gap width, and a facet moved or canted by a millimetre
+moves its edge by half its gap's change of width (0.2 px median), towards where the design
+and the pose put it: agreement cannot see that error, and no evidence here does (a larger
+sigma for such corners dropped corners of every error alike).
 """
 
 from __future__ import annotations
