@@ -84,9 +84,11 @@ class DetectConfig:
     max_agreement_px: float = 1.5  # farther from the PnP reprojection: reported missing
     facet_usable_px: float = 3.0  # corners this near their reprojection speak for their facet
     # Those, and corners not found, measured again in a window this wide about the final
-    # pose's reprojection (0: not), kept if they agree with it this closely.
+    # pose's reprojection (0: not), kept if they agree with it this closely (0.35 -> 0.5:
+    # recall small-fast 82.9 -> 84.2 %, orbit 98.8 -> 99.1 %, hard 51.9 -> 52.5 %, p95 and
+    # the held-out calibration unchanged, no wrong id).
     second_look_px: float = 1.0
-    second_look_agree_px: float = 0.35
+    second_look_agree_px: float = 0.5
     no_prior: NoPriorConfig = field(default_factory=NoPriorConfig)
     contour_pass: bool = True  # a first pass reading corners from contours (the study's)
     contours: ContourConfig = field(default_factory=ContourConfig)
