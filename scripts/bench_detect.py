@@ -1,14 +1,16 @@
 """Detection against truth on a few cached views of every preset: accuracy, recall, ids, time.
 
 Renders (once) a subset of views per preset into out/bench_detect/<preset>/ and scores
-detection on them: ``detect_px_median``/``p95`` on visible corners, ``detect_recall`` (visible
-corners found with the right id), ``detect_wrong_ids`` (reported more than 3 px from their
-own id's truth), ``detect_time_ratio`` (detection per image over cv2.imread to grey;
-``detect_time_s`` the seconds) and ``detect_offset_gain``: how much of a corner's true
-offset from the design (its facet's canting and offset, as the image shows it: truth less
-the final pose's reprojection) the measured offset carries, the least-squares slope of
-measured on true offsets (1: none lost; below 1, the detector pulls corners towards the
-design and the survey underestimates canting).
+detection on them: ``detect_px_median``/``p95`` on visible corners, ``detect_recall``
+(visible corners found with the right id; ``detect_recall_views_used`` the same on the
+views not skipped, e.g. as a module ambiguous, which a flight may settle),
+``detect_wrong_ids`` (reported more than 3 px from their own id's truth),
+``detect_time_ratio`` (detection per image over cv2.imread to grey; ``detect_time_s`` the
+seconds) and ``detect_offset_gain``: how much of a corner's true offset from the design
+(its facet's canting and offset, as the image shows it: truth less the final pose's
+reprojection) the measured offset carries, the least-squares slope of measured on true
+offsets (1: none lost; below 1, the detector pulls corners towards the design and the
+survey underestimates canting).
 
 ``detect_cross_check``: the Hough lattice's verdict on each view's measured pose
 (recon.cross_check: the same ids, the same grid by a convention it states, ids that
@@ -56,6 +58,7 @@ def _bench_preset(name: str) -> dict:
     scene = build_scene(config, folder)
     views = VIEWS.get(name, (0,))
     errs, found, visible, wrong, ratios, seconds, skipped = [], 0, 0, 0, [], [], []
+    visible_used = 0  # of the views not skipped
     offsets_true, offsets_measured = [], []
     verdicts: dict[str, int] = {}
     check_ratios = []
@@ -84,6 +87,8 @@ def _bench_preset(name: str) -> dict:
             verdicts[check.verdict] = verdicts.get(check.verdict, 0) + 1
         truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, i)}
         visible += sum(d["visible"] for d in truth.values())
+        if not result.skipped:
+            visible_used += sum(d["visible"] for d in truth.values())
         obs = result.observations
         for j in range(len(obs)):
             d = truth[(int(obs.row[j]), int(obs.col[j]), int(obs.corner[j]))]
@@ -110,6 +115,7 @@ def _bench_preset(name: str) -> dict:
         "median": float(np.median(errs)) if errs else None,
         "p95": float(np.percentile(errs, 95)) if errs else None,
         "recall": found / max(visible, 1),
+        "recall_used": found / max(visible_used, 1),
         "wrong": wrong,
         "ratio": float(np.median(ratios)),
         "seconds": round(float(np.median(seconds)), 3),
@@ -130,7 +136,8 @@ def run() -> dict:
     """Give the detection figures per preset."""
     cv2.setNumThreads(1)
     out: dict[str, dict] = {
-        k: {} for k in ("detect_px_median", "detect_px_p95", "detect_recall", "detect_wrong_ids",
+        k: {} for k in ("detect_px_median", "detect_px_p95", "detect_recall",
+                        "detect_recall_views_used", "detect_wrong_ids",
                         "detect_time_ratio", "detect_time_s", "detect_skipped_images",
                         "detect_offset_gain",
                         "detect_cross_check")
@@ -140,6 +147,7 @@ def run() -> dict:
         out["detect_px_median"][name] = r["median"]
         out["detect_px_p95"][name] = r["p95"]
         out["detect_recall"][name] = r["recall"]
+        out["detect_recall_views_used"][name] = r["recall_used"]
         out["detect_wrong_ids"][name] = r["wrong"]
         out["detect_time_ratio"][name] = r["ratio"]
         out["detect_time_s"][name] = r["seconds"]  # median per image, for reading the ratio
