@@ -95,38 +95,61 @@ class TwoToneFit:
 
 def _model(
     y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, jacobian: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Give the weighted residuals (M, W), levels (M, E + 1) and, if asked, the Jacobian
-    (M, W, E + 1) of blurred steps.
+) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    """Give the weighted residuals (M, W), levels (M, E + 1) and, if asked, Gauss-Newton's
+    J^T J (M, E + 1, E + 1) and J^T r (M, E + 1) of blurred steps.
 
     ``theta`` (M, E + 1) holds E ascending edges and the log of the blur (1 sigma); the
     model is E + 1 levels between them, solved by linear least squares; ``y``, ``w``, ``s``
-    (M, W) are the intensities, weights (0 or 1) and positions. The Jacobian is variable
+    (M, W) are the intensities, weights (0 or 1) and positions. The Jacobian J is variable
     projection's in Kaufman's form: the model's derivatives at the solved levels, projected
-    off the levels' span.
+    off the levels' span. Only its normal equations leave: a trial the fit rejects then
+    costs no copy of J.
     """
+    m, width = y.shape
     n_edges = theta.shape[1] - 1
-    sigma = np.exp(theta[:, -1:])
-    z = (s[:, :, None] - theta[:, None, :n_edges]) / sigma[:, :, None]  # (M, W, E)
-    phi = 0.5 * (1.0 + erf(z / np.sqrt(2.0)))
-    ones = np.ones_like(phi[..., :1])
-    basis = np.concatenate([ones, phi], axis=2) - np.concatenate([phi, 0.0 * ones], axis=2)
-    basis *= w[:, :, None]
-    normal = np.einsum("mwi,mwj->mij", basis, basis) + 1e-9 * np.eye(n_edges + 1)
-    rhs = np.einsum("mwi,mw->mi", basis, y * w)
-    levels = np.linalg.solve(normal, rhs[..., None])[..., 0]
-    res = np.einsum("mwi,mi->mw", basis, levels) - y * w
+    sigma = np.exp(theta[:, -1:])  # (M, 1)
+    # Edges and levels on the middle axis, (M, E, W) and (M, E + 1, W): the element-wise
+    # work runs along the samples, contiguous, and the sums over them are batched matmuls
+    # (einsum's products over a small trailing axis cost five to ten times as much).
+    u = s[:, None, :] - theta[:, :n_edges, None]
+    u *= (1.0 / (np.sqrt(2.0) * sigma))[:, :, None]  # (s - e) / (sqrt 2 sigma)
+    phi = erf(u)
+    phi += 1.0
+    phi *= 0.5
+    # Levels c_0 .. c_E between the edges: the basis 1 - phi_0, phi_{k-1} - phi_k, phi_E-1.
+    basis = np.empty((m, n_edges + 1, width))
+    np.subtract(1.0, phi[:, 0], out=basis[:, 0])
+    np.subtract(phi[:, :-1], phi[:, 1:], out=basis[:, 1:n_edges])
+    basis[:, n_edges] = phi[:, -1]
+    basis *= w[:, None, :]
+    basis_t = basis.transpose(0, 2, 1)
+    normal = basis @ basis_t
+    normal += 1e-9 * np.eye(n_edges + 1)
+    yw = y * w
+    levels = np.linalg.solve(normal, basis @ yw[:, :, None])  # (M, E + 1, 1)
+    res = (levels.transpose(0, 2, 1) @ basis)[:, 0, :]
+    res -= yw
+    levels = levels[:, :, 0]
     if not jacobian:
         return res, levels, None
-    # model = c0 + sum_k (c_{k+1} - c_k) phi_k: by edge k, -(jump_k) pdf_k; by log sigma,
-    # -sum_k jump_k pdf_k (s - e_k).
-    jump = np.diff(levels, axis=1)[:, None, :]  # (M, 1, E)
-    pdf = np.exp(-0.5 * z * z) / (np.sqrt(2.0 * np.pi) * sigma[:, :, None])
-    d_edges = -jump * pdf * w[:, :, None]
-    d_sigma = -(jump * pdf * z * sigma[:, :, None]).sum(axis=2, keepdims=True) * w[:, :, None]
-    jac = np.concatenate([d_edges, d_sigma], axis=2)
-    coef = np.linalg.solve(normal, np.einsum("mwi,mwj->mij", basis, jac))
-    return res, levels, jac - np.einsum("mwi,mij->mwj", basis, coef)
+    # model = c0 + sum_k (c_{k+1} - c_k) phi_k: by edge k, -jump_k pdf_k / sigma; by log
+    # sigma, -sum_k jump_k pdf_k z_k, with pdf the standard normal density at
+    # z = sqrt 2 u.
+    jump = levels[:, 1:] - levels[:, :-1]  # (M, E)
+    pdf = np.square(u)
+    np.negative(pdf, out=pdf)
+    np.exp(pdf, out=pdf)
+    pdf *= (jump * (1.0 / np.sqrt(2.0 * np.pi)))[:, :, None]  # jump_k pdf_k
+    jac = np.empty((m, n_edges + 1, width))
+    np.multiply(pdf, (-1.0 / sigma)[:, :, None], out=jac[:, :n_edges])
+    pdf *= u
+    np.sum(pdf, axis=1, out=jac[:, n_edges])
+    jac[:, n_edges] *= -np.sqrt(2.0)
+    jac *= w[:, None, :]
+    coef = np.linalg.solve(normal, basis @ jac.transpose(0, 2, 1))  # (M, E + 1, E + 1)
+    jac -= coef.transpose(0, 2, 1) @ basis
+    return res, levels, (jac @ jac.transpose(0, 2, 1), (jac @ res[:, :, None])[:, :, 0])
 
 
 def fit_steps(
@@ -140,23 +163,24 @@ def fit_steps(
     theta = theta.copy()
     n = theta.shape[1]
     damping = np.full(len(theta), 1e-3)
-    r, levels, jac = _model(y, w, s, theta, True)
+    diag = np.arange(n)
+    r, levels, (jtj, jtr) = _model(y, w, s, theta, True)
     cost = (r**2).sum(axis=1)
     for _ in range(iterations):
-        jtj = np.einsum("mwi,mwj->mij", jac, jac)
-        jtr = np.einsum("mwi,mw->mi", jac, r)
-        diag = np.einsum("mii->mi", jtj)
-        a = jtj + damping[:, None, None] * (diag[:, :, None] * np.eye(n) + 1e-12 * np.eye(n))
+        # Marquardt's damping on the diagonal alone (the same sums as damping times
+        # (diag I + 1e-12 I) added to the whole matrix, without its products by zero).
+        a = jtj.copy()
+        a[:, diag, diag] += damping[:, None] * (jtj[:, diag, diag] + 1e-12)
         delta = -np.linalg.solve(a, jtr[..., None])[..., 0]
         trial = theta + np.clip(delta, -0.5, 0.5)
         # The edges kept in order: the last not before the first, the others between.
         trial[:, n - 2] = np.maximum(trial[:, n - 2], trial[:, 0])
         trial[:, 1 : n - 2] = np.clip(trial[:, 1 : n - 2], trial[:, :1], trial[:, n - 2 : n - 1])
-        r_t, levels_t, jac_t = _model(y, w, s, trial, True)
+        r_t, levels_t, (jtj_t, jtr_t) = _model(y, w, s, trial, True)
         cost_t = (r_t**2).sum(axis=1)
         better = cost_t < cost
         theta[better], r[better], cost[better] = trial[better], r_t[better], cost_t[better]
-        levels[better], jac[better] = levels_t[better], jac_t[better]
+        levels[better], jtj[better], jtr[better] = levels_t[better], jtj_t[better], jtr_t[better]
         damping = np.where(better, damping * 0.3, damping * 10.0)
     return theta, r, levels
 
