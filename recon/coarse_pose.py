@@ -137,19 +137,61 @@ class _Spectra:
         """
         h, w = self.maps.shape[1:]
         sh, sw = impulses.shape[1:]
+        lengths = (
+            _circular_length(h, sh, top_left[0], shape[0]),
+            _circular_length(w, sw, top_left[1], shape[1]),
+        )
         # Rounded up to 32 px: starts of about the same size share the maps' transforms.
-        size = tuple(cv2.getOptimalDFTSize(-(-n // 32) * 32) for n in (h + sh - 1, w + sw - 1))
+        size = tuple(cv2.getOptimalDFTSize(-(-n // 32) * 32) for n in lengths)
         if size not in self._spectra:
             self._spectra[size] = [cv2.dft(_padded(e, size)) for e in self._excess]
         # Sum over p of m[p] e[p + s]: the spectrum of e times that of m conjugated.
+        nonzero = min(sh, size[0])
         product = sum(
-            cv2.mulSpectrums(spectrum, cv2.dft(_padded(m, size), nonzeroRows=sh), 0, conjB=True)
+            cv2.mulSpectrums(spectrum, _impulse_spectrum(m, size, nonzero), 0, conjB=True)
             for spectrum, m in zip(self._spectra[size], impulses, strict=True)
         )
         corr = cv2.dft(product, flags=cv2.DFT_INVERSE | cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)
         rows = (top_left[0] + np.arange(shape[0])) % size[0]
         cols = (top_left[1] + np.arange(shape[1])) % size[1]
         return corr[np.ix_(rows, cols)] + np.float32(self.cap * impulses.sum())
+
+
+def _circular_length(picture: int, impulse: int, first: int, shifts: int) -> int:
+    """Give a length (samples) of circular correlation that gives the linear one of an
+    impulse ``impulse`` long with a picture ``picture`` long (zero beyond it) at the shifts
+    ``first`` to ``first + shifts - 1`` that put some of the impulse in the picture.
+
+    ``picture + impulse - 1`` does for any shifts. A window of shifts that straddles the
+    picture needs less: the samples the impulse reads, ``first`` to ``first + shifts +
+    impulse - 2``, must only not wrap onto the picture, which takes a length of the larger
+    of how far they reach past the picture's start and how far before its end (the
+    translation search's window, as wide as the picture and centred on the model, needs
+    about two thirds as much along each axis). The impulse is then folded round the
+    length when longer (:func:`_folded`).
+    """
+    reach = max(first + shifts + impulse - 1, picture - first, picture, shifts)
+    return min(picture + impulse - 1, reach)
+
+
+def _impulse_spectrum(impulse: np.ndarray, size: tuple[int, int], nonzero: int) -> np.ndarray:
+    """Give the DFT of ``size`` of ``impulse`` (h, w) folded round it, whose first
+    ``nonzero`` rows alone are not zero."""
+    return cv2.dft(_padded(_folded(impulse, size), size), nonzeroRows=nonzero)
+
+
+def _folded(picture: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Give ``picture`` (h, w) summed round a circle of ``size`` (rows, cols) where longer,
+    for circular correlation of that size (pixel p lands on p mod size)."""
+    h, w = picture.shape
+    if h <= size[0] and w <= size[1]:
+        return picture
+    out = np.zeros((min(h, size[0]), min(w, size[1])), np.float32)
+    for y in range(0, h, size[0]):
+        for x in range(0, w, size[1]):
+            block = picture[y : y + size[0], x : x + size[1]]
+            out[: block.shape[0], : block.shape[1]] += block
+    return out
 
 
 def _padded(picture: np.ndarray, size: tuple[int, int]) -> np.ndarray:

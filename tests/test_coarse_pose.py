@@ -205,10 +205,20 @@ def test_shared_spectra_correlate_as_match_template_on_cap_padded_maps():
     cap = 7.0
     maps = np.minimum(rng.uniform(0, 10, (2, 60, 80)), cap).astype(np.float32)
     spectra = _Spectra(maps, cap)
-    for size, top_left in (((25, 40), (-20, -30)), ((50, 31), (10, 5)), ((12, 90), (-5, -50))):
+    cases = (
+        ((25, 40), (-20, -30), (101, 141)),
+        ((50, 31), (10, 5), (101, 141)),
+        ((12, 90), (-5, -50), (101, 141)),
+        # The translation search's window: as large as the picture, about a model twice
+        # as large (a shorter circle than picture + impulse), and one whose window lies
+        # before the picture (the impulse folded round the circle).
+        ((120, 160), (-60, -80), (61, 81)),
+        ((200, 170), (-100, -85), (61, 81)),
+    )
+    outside_seen = False
+    for size, top_left, shape in cases:
         impulses = np.zeros((2, *size), np.float32)
         impulses[:, rng.integers(0, size[0], 40), rng.integers(0, size[1], 40)] = 1.0
-        shape = (101, 141)
         window = np.full((2, size[0] + shape[0] - 1, size[1] + shape[1] - 1), cap, np.float32)
         # The maps where the window covers them, the cap elsewhere.
         y0, x0 = top_left
@@ -219,5 +229,7 @@ def test_shared_spectra_correlate_as_match_template_on_cap_padded_maps():
         got = spectra.correlate(impulses, top_left, shape)
         # Shifts that put none of the impulses in the picture are not given.
         inside = _box_count(impulses.sum(axis=0), (-y0, 60 - y0), (-x0, 80 - x0), shape) > 0
-        assert inside.sum() > 100 and (~inside).any()
+        assert inside.sum() > 100
+        outside_seen |= bool((~inside).any())
         np.testing.assert_allclose(got[inside], expected[inside], rtol=1e-4, atol=1e-3)
+    assert outside_seen  # some cases have shifts that the correlation need not give
