@@ -88,17 +88,18 @@ def _box_count(
     h, w = impulse.shape
     if rows[1] <= rows[0] or cols[1] <= cols[0]:
         return np.zeros(shape[:2], np.float32)
-    # Counts are whole numbers far below 2^24: float32 holds them exactly.
-    table = np.zeros((h + 1, w + 1), np.float32)
-    np.cumsum(impulse, axis=0, out=table[1:, 1:])
-    np.cumsum(table[1:, 1:], axis=1, out=table[1:, 1:])
+    # Counts are whole numbers far below 2^24: float32 holds them exactly, in any order of
+    # summing (OpenCV's table, (h + 1, w + 1) with a zero first row and column, costs a
+    # fortieth of two numpy cumsums).
+    table = cv2.integral(impulse, sdepth=cv2.CV_32F)
     dy = np.arange(shape[0])
     dx = np.arange(shape[1])
     y_lo, y_hi = np.clip(rows[0] - dy, 0, h), np.clip(rows[1] - dy, 0, h)
     x_lo, x_hi = np.clip(cols[0] - dx, 0, w), np.clip(cols[1] - dx, 0, w)
-    # Rows first, then columns: two small gathers each instead of four large ones.
-    band = table[y_hi] - table[y_lo]
-    return band[:, x_hi] - band[:, x_lo]
+    # Rows first, then columns: two small gathers each instead of four large ones (take:
+    # a third of fancy indexing's cost along the columns).
+    band = table.take(y_hi, axis=0) - table.take(y_lo, axis=0)
+    return band.take(x_hi, axis=1) - band.take(x_lo, axis=1)
 
 
 class _Spectra:
@@ -228,8 +229,10 @@ def _shift_search(
     pts -= origin
     size = pts.max(axis=0) + 1
     # One impulse picture per map: along-axis points against along-axis features.
-    impulses = np.zeros((2, size[1], size[0]), np.float32)
-    np.add.at(impulses, (np.where(model.along[ok], 0, 1), pts[:, 1], pts[:, 0]), 1.0)
+    # (Counted by bincount, whole numbers as np.add.at's, at a fraction of its cost.)
+    box = (2, int(size[1]), int(size[0]))
+    flat = np.ravel_multi_index((np.where(model.along[ok], 0, 1), pts[:, 1], pts[:, 0]), box)
+    impulses = np.bincount(flat, minlength=int(np.prod(box))).astype(np.float32).reshape(box)
     # Cost of shift d = sum over points of dist[p + d], for shifts up to max_shift of the
     # picture (the prior is good to a third of it): the correlation covers the model's
     # box grown by that much (the window), the maps at the cap outside the picture.
