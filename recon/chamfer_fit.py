@@ -301,6 +301,7 @@ def _levenberg_marquardt(
     current = cost(r)
     damping = np.full(size, 1e-3)
     active = np.arange(size)
+    running = np.ones(size, bool)  # not yet stopped (a mask: setdiff1d cost 40x as much)
     for _ in range(iterations):
         step = _damped_steps(r[active], jac[active], damping[active], scale)
         r_new, jac_new = evaluate(x[active] + step, active)
@@ -314,7 +315,8 @@ def _levenberg_marquardt(
         damping[took] = np.maximum(damping[took] / 3.0, 1e-7)
         damping[rejected] *= 4.0
         done = np.concatenate([took[converged], rejected[damping[rejected] > 1e6]])
-        active = np.setdiff1d(active, done)
+        running[done] = False
+        active = np.flatnonzero(running)
         if not len(active):
             break
     return x
