@@ -5,15 +5,15 @@ image that shows neither end of a collector fits the grid a module off as well a
 right one, and its prior may not rule either out (recon.column_check): detection then
 skips it and gives its corners under each labelling. The flight's other images fix the
 corners in 3D. Under the right labelling an image's corners land on the points they are,
-to about the block's own residuals; under a wrong one on another module's corners, which
-differ from them by the facets' own errors (millimetres). On et150-lawnmower's view 13,
-resected against the block of the other views: median residual 0.10 px (RMS 0.19) under
-the right labelling, 0.60 px (RMS 0.74) a module off; the block's own median was 0.10.
+within what those points' covariance and the image's noise allow; under a wrong one on
+another module's corners, which differ from them by the facets' own errors (millimetres).
+On et150-lawnmower's view 13, resected against the block of the other views: median
+residual 0.10 px (RMS 0.19) under the right labelling, 0.60 px (RMS 0.74) a module off.
 
-An image is settled only when one labelling fits about as well as the block fits itself
-and each other one clearly worse, every one tested on corners the block has; otherwise
-it stays out. Near-perfect facets differ too little between modules to tell, and those
-images stay out: a wrong id is the worst outcome.
+An image is settled only when one labelling fits within those sigmas and each other one
+clearly worse, every one tested on corners the block has; otherwise it stays out.
+Near-perfect facets differ too little between modules to tell, and those images stay
+out: a wrong id is the worst outcome.
 """
 
 from __future__ import annotations
@@ -38,24 +38,25 @@ class TiedIdsConfig(FromTable):
 
     enabled: bool = True
     min_corners: int = 12  # of a labelling's corners, the block must have this many
-    # The right labelling's median residual, at most this times the block's own median
-    # (a labelling that fits a badly placed part of the block is no answer) ...
-    max_block_ratio: float = 4.0
-    floor_px: float = 0.05  # ... or this (px), the larger: noise-free blocks fit to zero
-    # ... and every other labelling's at least this times the chosen one's.
+    # The right labelling's residuals, at most this many times (at the median) what the
+    # block's corners and the image's noise allow (a labelling that fits a badly placed
+    # part of the block is no answer) ...
+    max_sigmas: float = 3.0
+    noise_floor_px: float = 0.02  # the image's noise per axis, at least (noise-free blocks)
+    # ... and every other labelling's median residual at least this times its.
     min_rival_ratio: float = 2.0
     huber_px: float = 1.0  # robust resection
 
     def __post_init__(self) -> None:
         if (
             self.min_corners < 6
-            or self.max_block_ratio <= 1
+            or self.max_sigmas <= 1
             or self.min_rival_ratio <= 1
-            or self.floor_px < 0
+            or self.noise_floor_px <= 0
         ):
             raise ValueError(
-                "tied_ids: min_corners must be >= 6, max_block_ratio and min_rival_ratio > 1,"
-                " floor_px >= 0"
+                "tied_ids: min_corners must be >= 6, max_sigmas and min_rival_ratio > 1,"
+                " noise_floor_px > 0"
             )
 
 
@@ -70,13 +71,21 @@ class TiedVerdict:
     median_px : tuple of float
         Each labelling's median resection residual (px); NaN where the block has too few
         of its corners.
+    median_sigmas : tuple of float
+        The same over what each residual's corner and the image's noise allow (about 1
+        for a right labelling on honest covariances).
     message : str
         Why, in a line.
     """
 
     chosen: int | None
     median_px: tuple[float, ...]
+    median_sigmas: tuple[float, ...]
     message: str
+
+
+# The median of a 2D Gaussian's radius, in its sigmas per axis: sqrt(2 ln 2).
+_RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
 
 
 def block_median_px(reconstruction: Reconstruction) -> float:
@@ -85,11 +94,16 @@ def block_median_px(reconstruction: Reconstruction) -> float:
     return float(np.median(residuals)) if len(residuals) else float("nan")
 
 
-def resection_median_px(
-    reconstruction: Reconstruction, observations: Observations, config: TiedIdsConfig
-) -> float:
-    """Give the median residual (px) of ``observations`` (one image) resected against the
-    block's corners seen in two views or more; NaN when fewer than ``min_corners`` are."""
+def resection_residuals(
+    reconstruction: Reconstruction,
+    observations: Observations,
+    noise_px: float,
+    config: TiedIdsConfig,
+) -> tuple[float, float]:
+    """Give the median residual of ``observations`` (one image) resected against the
+    block's corners seen in two views or more, in px and in the sigmas those corners'
+    covariance and ``noise_px`` (per axis) allow; NaN when fewer than ``min_corners`` are,
+    inf when no pose is found."""
     rec = reconstruction
     r, c, k = observations.row, observations.col, observations.corner
     inside = (r >= 0) & (r < rec.design.n_rows) & (c >= 0) & (c < rec.design.n_cols)
@@ -97,14 +111,20 @@ def resection_median_px(
     points = rec.corners_trough_m[r, c, k]  # (n, 3)
     known = np.isfinite(points).all(axis=1) & (rec.corner_views[r, c, k] >= 2)
     if known.sum() < config.min_corners:
-        return float("nan")
-    start, _ = pnp_pose(rec.camera, points[known], uv[known])
+        return float("nan"), float("nan")
+    points, uv, cov = points[known], uv[known], rec.corner_cov_trough_m2[r, c, k][known]
+    start, _ = pnp_pose(rec.camera, points, uv)
     if start is None:
-        return float("inf")
-    pose, residual_px = robust_pnp(rec.camera, points[known], uv[known], start, config.huber_px)
+        return float("inf"), float("inf")
+    pose, residual_px = robust_pnp(rec.camera, points, uv, start, config.huber_px)
     if pose is None:
-        return float("inf")
-    return float(np.median(residual_px))
+        return float("inf"), float("inf")
+    # The corners' own uncertainty, seen from this camera (n, 2, 2), and the image's noise.
+    jac = rec.camera.project_jacobian(pose.apply(points)) @ pose.rotation  # (n, 2, 3)
+    cov_uv = jac @ np.nan_to_num(cov, nan=0.0) @ jac.transpose(0, 2, 1)
+    sigma_px = np.sqrt(0.5 * np.trace(cov_uv, axis1=1, axis2=2) + noise_px**2)
+    median_sigmas = float(np.median(residual_px / sigma_px)) / _RAYLEIGH_MEDIAN
+    return float(np.median(residual_px)), median_sigmas
 
 
 def settle(
@@ -121,32 +141,35 @@ def settle(
     alternatives : tuple of Observations
         The image's corners under each labelling it could not tell apart.
     """
-    medians = tuple(resection_median_px(reconstruction, a, config) for a in alternatives)
+    # The image's noise per axis, from the block's: its residuals' median radius.
+    noise_px = max(block_median_px(reconstruction) / _RAYLEIGH_MEDIAN, config.noise_floor_px)
+    found = [resection_residuals(reconstruction, a, noise_px, config) for a in alternatives]
+    medians = tuple(m for m, _ in found)
+    sigmas = tuple(z for _, z in found)
     shown = ", ".join(f"{m:.2f}" for m in medians)
     if len(medians) < 2:
-        return TiedVerdict(None, medians, "fewer than two labellings to compare")
+        return TiedVerdict(None, medians, sigmas, "fewer than two labellings to compare")
     if not np.isfinite(medians).all():
         return TiedVerdict(
-            None, medians,
+            None, medians, sigmas,
             f"the flight's other images do not hold the corners of every labelling"
             f" (median residuals {shown} px)",
         )  # fmt: skip
     order = np.argsort(medians)
     best, second = medians[order[0]], medians[order[1]]
-    block = block_median_px(reconstruction)
-    if not best <= max(config.max_block_ratio * block, config.floor_px):
+    if not sigmas[order[0]] <= config.max_sigmas:
         return TiedVerdict(
-            None, medians,
-            f"no labelling fits the flight's corners (median residuals {shown} px, the"
-            f" block's {block:.2f})",
+            None, medians, sigmas,
+            f"no labelling fits the flight's corners (median residuals {shown} px, the best"
+            f" {sigmas[order[0]]:.1f} sigmas)",
         )  # fmt: skip
     if not second >= config.min_rival_ratio * best:
         return TiedVerdict(
-            None, medians,
+            None, medians, sigmas,
             f"the flight's corners fit its labellings alike (median residuals {shown} px)",
         )  # fmt: skip
     return TiedVerdict(
-        int(order[0]), medians,
+        int(order[0]), medians, sigmas,
         f"labelling settled by the flight's other images (median residuals {shown} px,"
-        f" the block's {block:.2f})",
+        f" the chosen {sigmas[order[0]]:.1f} sigmas)",
     )  # fmt: skip
