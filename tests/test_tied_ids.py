@@ -54,6 +54,10 @@ def test_the_flight_settles_a_labelling_a_module_off(lawnmower, noise_px):
     moved_px, right_px = verdict.median_px
     assert right_px < 1e-4 if noise_px == 0 else 0.05 < right_px < 0.2
     assert 0.3 < moved_px < 1.5
+    if noise_px > 0:
+        # The block's covariances are honest: the right labelling sits at about 1 sigma.
+        moved_sigmas, right_sigmas = verdict.median_sigmas
+        assert 0.7 < right_sigmas < 1.5 and moved_sigmas > 3.0
     assert "settled" in verdict.message
 
 
