@@ -17,6 +17,7 @@ from recon.camera import Camera
 from recon.tracks import Tracks
 from recon.transforms import Rigid3
 from recon.triangulate import TriangulationConfig, poses_by_pnp, triangulate_tracks
+from recon.weak_links import WeakLinkConfig
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +34,7 @@ class BlockConfig(FromTable):
     max_rounds: int = 6  # add-images-and-readjust rounds
     triangulation: TriangulationConfig = field(default_factory=TriangulationConfig)
     bundle: BundleConfig = field(default_factory=BundleConfig)
+    weak_links: WeakLinkConfig = field(default_factory=WeakLinkConfig)  # parts barely tied
 
 
 def reconstruct_block(

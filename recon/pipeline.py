@@ -9,16 +9,17 @@ import numpy as np
 
 from detect.observations import Observations
 from recon.block import BlockConfig, reconstruct_block
-from recon.bundle import bundle_adjust
+from recon.bundle import BundleResult, bundle_adjust
 from recon.camera import Camera
 from recon.colmap_model import colmap_check
 from recon.design import TroughDesign
-from recon.frame_fit import fit_frame, transform_covariance
+from recon.frame_fit import FrameFit, fit_frame, transform_covariance
 from recon.gap_pairs import GapPairConfig, refine_gap_pairs
 from recon.reconstruction import Reconstruction
 from recon.tracks import Tracks, tracks_from_observations
 from recon.transforms import Rigid3, Sim3
 from recon.triangulate import triangulate_tracks
+from recon.weak_links import PartLink, part_links
 
 log = logging.getLogger(__name__)
 
@@ -109,12 +110,7 @@ def reconstruct_from_observations(
     tracks = tracks_from_observations(observations)
     known = design_points(design, tracks)
     poses = [None if priors is None else priors.get(name) for name in tracks.image_names]
-    result = reconstruct_block(camera, tracks, poses, known, config.block)
-    if not result.success:
-        raise ReconstructionError(result.message)
-    frame = fit_frame(result.points_world, known)
-    if not frame.success:
-        raise ReconstructionError(f"frame fit to the design failed: {frame.message}")
+    tracks, result, frame, links = _adjust_linked(camera, tracks, poses, known, config)
     sim = frame.trough_from_recon
     points_trough = np.full((tracks.n_points, 3), np.nan)
     points_trough[result.point_valid] = sim.apply(result.points_world[result.point_valid])
@@ -168,6 +164,7 @@ def reconstruct_from_observations(
             "inliers": int(result.inlier.sum()),
         },
         "frame_fit": {"message": frame.message, "scale": sim.scale, "rms_mm": 1e3 * frame.rms_m},
+        "weak_links": links.stats(tracks.image_names),
         "gaps": {
             "pairs": gaps.pairs,
             "corners_solved_again": int(gaps.refined.sum()),
@@ -178,8 +175,14 @@ def reconstruct_from_observations(
     if config.colmap_check:
         stats["colmap_check"] = _colmap_check(camera, tracks, result, known, config, sim.scale)
 
+    left_out = links.left_out_reasons(tracks.image_names)
     skipped = [
-        {"image": name, "reason": "not posed: too few corners tied to the rest of the flight"}
+        {
+            "image": name,
+            "reason": left_out.get(
+                name, "not posed: too few corners tied to the rest of the flight"
+            ),
+        }
         for name, pose in zip(observations.image_names, poses_trough, strict=True)
         if pose is None
     ]
@@ -198,6 +201,98 @@ def reconstruct_from_observations(
         stats=stats,
         skipped_images=skipped,
     )
+
+
+@dataclass(frozen=True)
+class _Links:
+    """The weak-link tests of :func:`_adjust_linked`: the parts left out, the last test."""
+
+    left_out: tuple[PartLink, ...]  # in the order left out
+    tested: tuple[PartLink, ...]  # every candidate part of the final block, worst first
+    enabled: bool
+
+    def stats(self, image_names: tuple[str, ...]) -> dict:
+        """Give report.json's ``weak_links``: what was left out, the worst part kept."""
+        kept = [p.as_dict(image_names) for p in self.tested]
+        return {
+            "tested": self.enabled,
+            "parts_tested": len(self.tested),
+            "left_out": [p.as_dict(image_names) for p in self.left_out],
+            "weakly_linked_kept": [p for p in kept if p["weak"]],
+            "worst_kept": kept[0] if kept else None,
+        }
+
+    def left_out_reasons(self, image_names: tuple[str, ...]) -> dict[str, str]:
+        """Give the skipped-image reason of every image left out, by name."""
+        out = {}
+        for part in self.left_out:
+            reason = (
+                f"weakly linked: with {len(part.images) - 1} other image(s) it shares "
+                f"{part.shared_points} corners with the rest of the flight, which fix its "
+                f"place only to {_mm(part.sigma_mm)} (1 sigma, rotation "
+                f"{_mrad(part.sigma_rotation_mrad)}); left out rather than measured"
+            )
+            out.update({image_names[i]: reason for i in part.images})
+        return out
+
+
+def _mm(value: float) -> str:
+    return "unbounded" if not np.isfinite(value) else f"{value:.1f} mm"
+
+
+def _mrad(value: float) -> str:
+    return "unbounded" if not np.isfinite(value) else f"{value:.2f} mrad"
+
+
+def _adjust_linked(
+    camera: Camera,
+    tracks: Tracks,
+    poses: list[Rigid3 | None],
+    known: np.ndarray,
+    config: PipelineConfig,
+) -> tuple[Tracks, BundleResult, FrameFit, _Links]:
+    """Give the adjusted block and its frame fit, weakly linked parts left out.
+
+    A part of the block the data do not place against the rest (see recon.weak_links)
+    comes out of the adjustment wherever the noise puts it: on a lawnmower flight
+    with two images left out, three images folded 28 mrad against the rest, 52 mm RMS
+    at the corners, and the frame fit took the fold as 68 outliers. Such a part's
+    images are left out and the rest adjusted again (``leave_out``), or only reported.
+
+    Returns
+    -------
+    tracks : Tracks
+        Without the observations of the images left out.
+    result : BundleResult
+    frame : FrameFit
+    links : _Links
+    """
+    wl = config.block.weak_links
+    left_out: list[PartLink] = []
+    while True:  # ends: each pass leaves out a part, at most max_left_out of them
+        result = reconstruct_block(camera, tracks, poses, known, config.block)
+        if not result.success:
+            raise ReconstructionError(result.message)
+        frame = fit_frame(result.points_world, known)
+        if not frame.success:
+            raise ReconstructionError(f"frame fit to the design failed: {frame.message}")
+        if not wl.enabled:
+            return tracks, result, frame, _Links(tuple(left_out), (), False)
+        tested = part_links(tracks, result, config.block.bundle, frame.trough_from_recon.scale, wl)
+        weak = [p for p in tested if p.weak]
+        for part in weak:
+            log.warning(
+                "images %s are weakly linked to the rest of the flight: %d shared corners "
+                "fix their %d own corners to %s (1 sigma), their rotation to %s%s",
+                ", ".join(tracks.image_names[i] for i in part.images), part.shared_points,
+                part.own_points, _mm(part.sigma_mm), _mrad(part.sigma_rotation_mrad),
+                "; left out" if wl.leave_out and part is weak[0] else "",
+            )  # fmt: skip
+        if not weak or not wl.leave_out or len(left_out) >= wl.max_left_out:
+            return tracks, result, frame, _Links(tuple(left_out), tuple(tested), True)
+        # the worst part only: without it, another part's link may be another one
+        left_out.append(weak[0])
+        tracks = tracks.subset(~np.isin(tracks.image_index, weak[0].images))
 
 
 def _colmap_check(camera, tracks, result, known, config, scale) -> dict:

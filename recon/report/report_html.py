@@ -111,6 +111,7 @@ def report_html(
         ],
         ["reprojection RMS (px)", _num(reconstruction.reprojection_rms_px, "{:.3f}")],
         ["narrow gaps read by their centre", _gaps_line(reconstruction.stats.get("gaps"))],
+        ["weakly linked parts", _weak_links_line(reconstruction.stats.get("weak_links"))],
         ["canting RMS, |x, y| (mrad)", _num(m.canting_rms_mrad)],
         ["SDx from chord slopes (mrad)", _num(m.sdx_chord_mrad)],
         [
@@ -193,6 +194,25 @@ def _gaps_line(gaps: dict | None) -> str:
     if gaps.get("chains_without_anchor"):
         line += f"; {gaps['chains_without_anchor']} chains without an anchor left as adjusted"
     return line
+
+
+def _weak_links_line(links: dict | None) -> str:
+    """Say which parts of the flight the data did not place, from recon.weak_links' stats."""
+    if not links or not links.get("tested"):
+        return "not tested"
+    out = []
+    for verdict, key in (
+        ("left out", "left_out"),
+        ("kept, its place not measured", "weakly_linked_kept"),
+    ):
+        for part in links.get(key, []):
+            sigma = part.get("sigma_mm")
+            out.append(
+                f"{verdict}: {html.escape(', '.join(part['images']))} "
+                f"({part['shared_corners']} shared corners, placed to "
+                f"{'unbounded' if sigma is None or sigma == float('inf') else f'{sigma:.1f} mm'})"
+            )
+    return "; ".join(out) or "none"
 
 
 def _used(reconstruction: Reconstruction) -> int:

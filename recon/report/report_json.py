@@ -85,6 +85,15 @@ def facet_entry(analysis: Analysis, row: int, col: int) -> dict:
     }
 
 
+def _weakly_linked(links: dict | None) -> dict:
+    """Give the images of parts the data did not place: left out, or kept (report only)."""
+    links = links or {}
+    return {
+        key: sorted({n for part in links.get(key, []) for n in part["images"]})
+        for key in ("left_out", "weakly_linked_kept")
+    }
+
+
 def _images_used(reconstruction: Reconstruction) -> int:
     return int(sum(pose is not None for pose in reconstruction.cams_from_trough))
 
@@ -108,6 +117,7 @@ def report_dict(
         "images": len(reconstruction.image_names),
         "images_used": _images_used(reconstruction),
         "corners_reconstructed": reconstruction.n_corners_reconstructed,
+        "images_weakly_linked": _weakly_linked(stats.get("weak_links")),
         "reprojection_rms_px": reconstruction.reprojection_rms_px,
         "canting_rms_mrad": m.canting_rms_mrad,
         "best_fit_focal_length_m": m.best_fit_focal_length_m,
