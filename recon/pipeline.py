@@ -212,13 +212,16 @@ class _Links:
     enabled: bool
 
     def stats(self, image_names: tuple[str, ...]) -> dict:
-        """Give report.json's ``weak_links``: what was left out, the worst part kept."""
+        """Give report.json's ``weak_links``: what was left out, what the design placed."""
         kept = [p.as_dict(image_names) for p in self.tested]
         return {
             "tested": self.enabled,
             "parts_tested": len(self.tested),
             "left_out": [p.as_dict(image_names) for p in self.left_out],
             "weakly_linked_kept": [p for p in kept if p["weak"]],
+            # the data fix these but for a scale about one image's centre: it stays the
+            # design's, where the start (PnP on the design's corners) put it
+            "scale_from_design": [p for p in kept if p["verdict"] == "scale_from_design"],
             "worst_kept": kept[0] if kept else None,
         }
 
@@ -283,12 +286,20 @@ def _adjust_linked(
         for part in weak:
             log.warning(
                 "images %s are weakly linked to the rest of the flight: %d shared corners "
-                "fix their %d own corners to %s (1 sigma), their rotation to %s%s",
+                "fix the %d corners they see to %s (1 sigma), their rotation to %s%s",
                 ", ".join(tracks.image_names[i] for i in part.images), part.shared_points,
-                part.own_points, _mm(part.sigma_mm), _mrad(part.sigma_rotation_mrad),
+                part.own_points + part.shared_points, _mm(part.sigma_mm),
+                _mrad(part.sigma_rotation_mrad),
                 "; left out" if wl.leave_out and part is weak[0] else "",
             )  # fmt: skip
         if not weak or not wl.leave_out or len(left_out) >= wl.max_left_out:
+            for part in (p for p in tested if p.verdict == "scale_from_design"):
+                log.warning(
+                    "images %s are tied to the rest through one image: the data do not "
+                    "fix their scale about its centre (%s at their corners), the design does",
+                    ", ".join(tracks.image_names[i] for i in part.images),
+                    _mm(part.sigma_with_scale_mm),
+                )
             return tracks, result, frame, _Links(tuple(left_out), tuple(tested), True)
         # the worst part only: without it, another part's link may be another one
         left_out.append(weak[0])

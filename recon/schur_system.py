@@ -37,6 +37,8 @@ from threadpoolctl import ThreadpoolController
 log = logging.getLogger(__name__)
 
 N_GAUGE = 7  # similarity: translation 3, rotation 3, scale 1
+NULL_CHECK = 1e-6  # K K^-1 further from I than this: K^-1 is not to be trusted
+NULL_RCOND = 1e-12  # eigenvalues of the unit-diagonal K below this times the largest: null
 
 
 # ---------------------------------------------------------------------- BLAS threads
@@ -405,6 +407,30 @@ def _solve_reduced(layout: SchurLayout, red: _Reduced, rhs: np.ndarray) -> np.nd
     return np.concatenate([solved[:, 0] - solved[:, 1:] @ y_glob, y_glob])
 
 
+def _inverse_holding_nulls(k: np.ndarray) -> np.ndarray:
+    """Give K^-1 (n, n), or where K is singular beyond the gauge, its pseudo-inverse.
+
+    A block can have motions the data do not fix besides the gauge (images tied to the
+    rest through one image: their scale about its centre moves no ray). K^-1 is then
+    rounding noise (point sigmas of kilometres on a lawnmower flight); the pseudo-inverse
+    gives the covariance with those motions held where the start put them. Decided on
+    the eigenvalues of K scaled to a unit diagonal (the gauge rows have none), so by the
+    conditioning, not the units.
+    """
+    try:
+        inverse = np.linalg.inv(k)
+        if np.abs(k @ inverse - np.eye(len(k))).max() < NULL_CHECK:
+            return inverse
+    except np.linalg.LinAlgError:
+        pass
+    d = np.sqrt(np.abs(np.diag(k)))
+    d[d == 0] = 1.0
+    w, v = np.linalg.eigh(k / np.outer(d, d))
+    keep = np.abs(w) > NULL_RCOND * np.abs(w).max()
+    log.warning("covariance: %d motions the data do not fix held at the start", int(np.sum(~keep)))
+    return (v[:, keep] / w[keep]) @ v[:, keep].T / np.outer(d, d)
+
+
 def _symmetric(lower: np.ndarray) -> np.ndarray:
     """Give the symmetric matrix of a lower triangle (n, n)."""
     return np.tril(lower) + np.tril(lower, -1).T
@@ -514,7 +540,7 @@ def _point_covariances(layout: SchurLayout, jac: np.ndarray, gauge_basis: np.nda
     nrm = normal_equations(layout, jac, np.zeros(jac.shape[:2]), b_pt, np.zeros(N_GAUGE))
     v_inv = np.linalg.inv(nrm.v)
     red = _reduced(layout, nrm, np.linalg.cholesky(v_inv), 0.0, dense=True)
-    k_inv = np.linalg.inv(_dense_symmetric(layout, red))
+    k_inv = _inverse_holding_nulls(_dense_symmetric(layout, red))
     y_obs = np.matmul(nrm.w, v_inv[layout.pt_of_obs])  # (M, 6, 3): W V^-1
     y_glob = np.matmul(nrm.w_g, v_inv)  # (Q, g, 3)
     g = layout.n_global

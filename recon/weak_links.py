@@ -13,7 +13,12 @@ the world, let every point follow at least cost (the reduced camera system has t
 eliminated), and the cost's curvature along the 7 motions is the information the data
 hold about the part's place, ``Y^T S Y`` (Y the motions, S the reduced camera matrix).
 The candidate parts are the pieces the view graph falls into when the edges between
-images sharing few points are cut; the information, not the count, decides.
+images sharing few points are cut, or when one image is taken out (an image that alone
+ties two pieces leaves their scale about its centre free: no ray moves); the
+information, not the count, decides. A part whose place the data do not fix is left out
+by the pipeline (recon.pipeline); one whose only free motion is such a scale keeps the
+design's scale, where the start (PnP on the design's corners) put it, as the whole
+block's scale is the design's.
 """
 
 from __future__ import annotations
@@ -36,7 +41,9 @@ from recon.tracks import Tracks
 
 log = logging.getLogger(__name__)
 
-UNBOUNDED_MM = 1e6  # a sigma beyond this (a kilometre) is reported as unbounded (inf)
+NULL_RCOND = 1e-10  # information below this times the largest (unit diagonal): not fixed at all
+MIN_OWN_FOR_ROTATION = 3  # own corners from which the part's rotation is a facet's canting
+UNBOUNDED_MM = 1e4  # a sigma beyond this (10 m: no place at all) is reported as unbounded (inf)
 
 
 @dataclass(frozen=True)
@@ -46,12 +53,14 @@ class WeakLinkConfig(FromTable):
     TABLE: ClassVar[str] = "weak link config"
 
     enabled: bool = True  # test the adjusted block's parts
-    # a part whose own corners the data place against the rest less surely than this
-    # (largest 1-sigma displacement of one of them) is weakly linked; a good link on the
-    # bench flights is 0.01 to 0.3 mm
-    max_sigma_mm: float = 2.0
-    # ... or whose rotation against the rest is less sure than this (1 sigma): the whole
-    # part's canting would carry it
+    # a part the data place against the rest less surely than this (largest 1-sigma
+    # displacement of a corner it sees) is weakly linked. Lawnmower, truth pixels + 0.1
+    # px, the end tied by 0000's 8 corners and 1 / 2 / 3 / 6 / 12 of 0001's: 190-300 /
+    # 4.6-290 / 2.3-4.5 / 2.1-2.5 / 1.9 mm, corner RMS 17-84 / 0.8-106 / 0.7-1.8 / 0.7-0.8
+    # / 0.7 mm; a good link 0.6-1.7 mm
+    max_sigma_mm: float = 5.0
+    # ... or whose rotation against the rest is less sure than this (1 sigma), where it
+    # alone sees some corners: the canting of its facets would carry it
     max_rotation_mrad: float = 0.5
     # leave a weakly linked part's images out and adjust again (else only report it)
     leave_out: bool = True
@@ -59,7 +68,13 @@ class WeakLinkConfig(FromTable):
     # candidate parts: pieces of the view graph with the edges of images sharing fewer
     # than each of these many corners cut
     cut_points: tuple[int, ...] = (2, 4, 8, 16, 32)
-    max_parts: int = 64  # candidates evaluated at most (the smallest first)
+    # the parts are judged at no less noise than this, px per unit weight: the
+    # adjustment's own variance factor, about 0 on noise-free pixels, would place anything
+    min_sigma_px: float = 0.1
+    max_parts: int = 256  # candidates evaluated at most (the smallest first)
+
+
+VERDICTS = ("placed", "scale_from_design", "not_placed")
 
 
 @dataclass(frozen=True)
@@ -75,14 +90,20 @@ class PartLink:
     shared_points : int
         Points seen both in the part and outside it: the link.
     sigma_mm : float
-        Largest 1-sigma displacement of an own point along the part's least determined
-        motion against the rest, mm (inf when a motion is not determined at all).
+        Largest 1-sigma displacement of a corner the part sees, from the part's motion
+        against the rest, mm; a motion the data do not fix at all is held (see
+        ``sigma_with_scale_mm``).
     sigma_rotation_mrad : float
         1-sigma of the part's rotation against the rest about its worst axis, mrad.
     sigma_scale_ppm : float
-        1-sigma of the part's scale against the rest, parts per million.
-    weak : bool
-        Beyond the config's limits.
+        1-sigma of the part's scale against the rest, parts per million (inf: not fixed).
+    sigma_with_scale_mm : float
+        As ``sigma_mm`` with every motion free: inf when one is not fixed at all.
+    verdict : str
+        One of :data:`VERDICTS`: ``placed`` within the config's limits;
+        ``scale_from_design``, placed but for its scale (all its link seen by one image
+        outside it, or inside: a scale about that image's centre moves no ray), which then
+        comes from the design as the whole block's does; ``not_placed``.
     """
 
     images: tuple[int, ...]
@@ -91,7 +112,13 @@ class PartLink:
     sigma_mm: float
     sigma_rotation_mrad: float
     sigma_scale_ppm: float
-    weak: bool
+    sigma_with_scale_mm: float
+    verdict: str
+
+    @property
+    def weak(self) -> bool:
+        """Give whether the data do not place the part (its verdict is ``not_placed``)."""
+        return self.verdict == "not_placed"
 
     def as_dict(self, image_names: tuple[str, ...]) -> dict:
         """Give the part as report.json's plain values (inf stays inf: json_safe nulls it)."""
@@ -102,6 +129,8 @@ class PartLink:
             "sigma_mm": self.sigma_mm,
             "sigma_rotation_mrad": self.sigma_rotation_mrad,
             "sigma_scale_ppm": self.sigma_scale_ppm,
+            "sigma_with_scale_mm": self.sigma_with_scale_mm,
+            "verdict": self.verdict,
             "weak": self.weak,
         }
 
@@ -130,7 +159,8 @@ def part_links(
     Returns
     -------
     list of PartLink
-        Worst placed first; empty when the view graph does not fall apart at any cut.
+        Not placed first, then placed but for the scale, each worst first; empty when
+        the view graph does not fall apart at any cut or cut image.
     """
     config = config or WeakLinkConfig()
     use = result.inlier & result.point_valid[tracks.point_index]
@@ -144,58 +174,119 @@ def part_links(
         # the dense reduced matrix, as for the covariance; a banded test is not written
         log.warning("weak links not tested: %d images are too many", problem.n_cams)
         return []
-    s_cam = _camera_information(problem)
+    info = _camera_information(problem)
     slot_of = {int(img): k for k, img in enumerate(problem.image_slots)}
-    sigma0_sq = result.variance_factor if np.isfinite(result.variance_factor) else 1.0
+    sigma0_sq = max(
+        result.variance_factor if np.isfinite(result.variance_factor) else 1.0,
+        config.min_sigma_px**2,
+    )
     seen_in = _images_per_point(tracks, use)
     out = []
     for part in candidates:
-        slots = np.array([slot_of[i] for i in part if i in slot_of], int)
-        inside = np.isin(tracks.image_index[use], list(part))
-        pts_in = np.unique(tracks.point_index[use][inside])
-        own = pts_in[[seen_in[p] <= set(part) for p in pts_in]]
-        shared = len(pts_in) - len(own)
-        if len(own) == 0 or len(slots) == 0:
-            continue  # nothing measured depends on the part alone
-        own_xyz = result.points_world[own]
-        centre = own_xyz.mean(axis=0)
-        motions = _similarity_motions(problem, slots, centre)  # (6 C, 7)
-        information = motions.T @ s_cam @ motions / sigma0_sq
-        cov = _inverse_psd(information)
-        sigma_mm = _largest_displacement(cov, own_xyz - centre) * 1e3 * metres_per_unit
-        rot = np.sqrt(max(np.linalg.eigvalsh(cov[3:6, 3:6])[-1], 0.0)) * 1e3
-        scale = np.sqrt(max(cov[6, 6], 0.0)) * 1e6
-        sigma_mm, rot, scale = (
-            v if v < UNBOUNDED_MM else float("inf") for v in (sigma_mm, rot, scale)
-        )
-        weak = bool(sigma_mm > config.max_sigma_mm or rot > config.max_rotation_mrad)
-        out.append(PartLink(tuple(sorted(part)), len(own), shared, sigma_mm, rot, scale, weak))
-    out.sort(key=lambda p: -p.sigma_mm)
+        slots = np.array(sorted(slot_of[i] for i in part if i in slot_of), int)
+        if len(slots) == 0:
+            continue
+        obs = np.flatnonzero(np.isin(problem.cam_of_obs, slots))
+        pts = np.unique(problem.pt_of_obs[obs])
+        own = sum(seen_in[problem.point_ids[q]] <= part for q in pts)
+        centre = problem.split(problem.x0)[2][pts].mean(axis=0)
+        rows = (6 * slots[:, None] + np.arange(6)).reshape(-1)
+        motions = _similarity_motions(problem, slots, centre)[rows]  # (6 |P|, 7)
+        information = motions.T @ info.s_cam[np.ix_(rows, rows)] @ motions / sigma0_sq
+        response = _point_response(info, problem, obs, slots, motions)[pts]
+        offsets = problem.split(problem.x0)[2][pts] - centre
+        out.append(
+            _verdict(part, own, len(pts) - own, information, response, motions, offsets,
+                     1e3 * metres_per_unit, config)
+        )  # fmt: skip
+    out.sort(key=lambda p: (-VERDICTS.index(p.verdict), -p.sigma_with_scale_mm, -p.sigma_mm))
     return out
 
 
-def _candidate_parts(tracks: Tracks, use: np.ndarray, config: WeakLinkConfig) -> list[frozenset]:
-    """Give the pieces (sets of image indices) the view graph falls into at each cut.
+def _verdict(
+    part: frozenset,
+    own: int,
+    shared: int,
+    information: np.ndarray,
+    response: np.ndarray,
+    motions: np.ndarray,
+    offsets: np.ndarray,
+    mm_per_unit: float,
+    config: WeakLinkConfig,
+) -> PartLink:
+    """Give the part's sigmas and verdict from its information (7, 7) about its motion.
 
-    The largest piece of each cut is the rest; the others are candidates, smallest first.
+    ``response`` (Q, 3, 7) is how each point the part sees follows its motion, ``motions``
+    (6 |P|, 7) how its cameras do, ``offsets`` (Q, 3) the points from the centre the
+    motions turn about. A motion the data do not fix at all (information 0 to rounding)
+    stays where the adjustment's start put it: a scale about one image's centre is then
+    the design's (the start is PnP on its corners), as the whole block's scale is; a
+    rotation would be the start's canting, not a measurement. A weakly fixed one moves
+    with the noise, and counts in the sigmas.
+    """
+    d = np.sqrt(np.maximum(np.diag(information), 1e-300))
+    w, v = np.linalg.eigh(information / np.outer(d, d))
+    null = w < NULL_RCOND * max(w[-1], 1e-300)
+    cov = (v[:, ~null] / w[~null]) @ v[:, ~null].T / np.outer(d, d)  # the nulls held
+    lever = np.sqrt(np.mean(np.sum(offsets**2, axis=1)))
+    scale_null = rotation_null = False
+    for n in (v[:, null] / d[:, None]).T:
+        if np.linalg.norm(motions @ n) < 1e-9 * np.linalg.norm(motions) * np.linalg.norm(n):
+            continue  # moves no camera (one image's scale about its own centre)
+        turn = np.linalg.norm(n[3:6]) * lever
+        if turn > 0.01 * (turn + np.linalg.norm(n[:3]) + abs(n[6]) * lever):
+            rotation_null = True
+        else:
+            scale_null = True
+    sigma_mm = _largest_displacement(cov, response) * mm_per_unit
+    rot = np.sqrt(max(np.linalg.eigvalsh(cov[3:6, 3:6])[-1], 0.0)) * 1e3
+    scale = float("inf") if scale_null else np.sqrt(max(cov[6, 6], 0.0)) * 1e6
+    sigma_mm, rot, scale = (v if v < UNBOUNDED_MM else float("inf") for v in (sigma_mm, rot, scale))
+    free_mm = float("inf") if scale_null or rotation_null else sigma_mm
+    # the rotation carries into canting only where the part alone measures a facet: a
+    # part seeing only corners other images hold moves them by sigma_mm at most
+    turned = own >= MIN_OWN_FOR_ROTATION and rot > config.max_rotation_mrad
+    if rotation_null or sigma_mm > config.max_sigma_mm or turned:
+        verdict = "not_placed"
+    elif scale_null:
+        verdict = "scale_from_design"
+    else:
+        verdict = "placed"
+    return PartLink(tuple(sorted(part)), own, shared, sigma_mm, rot, scale, free_mm, verdict)
+
+
+def _candidate_parts(tracks: Tracks, use: np.ndarray, config: WeakLinkConfig) -> list[frozenset]:
+    """Give the pieces (sets of image indices) the view graph falls into, smallest first.
+
+    At each cut (edges of images sharing fewer corners removed), the graph's pieces, and
+    the pieces left when one image is taken out of it (an image that alone ties two
+    pieces leaves their relative scale free); the largest piece is the rest each time.
     """
     img, pt = tracks.image_index[use], tracks.point_index[use]
     incidence = sparse.csr_matrix(
         (np.ones(len(img)), (img, pt)), shape=(tracks.n_images, tracks.n_points)
     )
-    shared = (incidence @ incidence.T).toarray()
-    np.fill_diagonal(shared, 0)
     posed = np.flatnonzero(np.bincount(img, minlength=tracks.n_images) > 0)
+    shared = (incidence[posed] @ incidence[posed].T).toarray()
+    np.fill_diagonal(shared, 0)
+    size = incidence[posed].sum(axis=1).A1  # observations per image: the rest is largest
     found: set[frozenset] = set()
     for cut in config.cut_points:
-        graph = sparse.csr_matrix(shared[np.ix_(posed, posed)] >= cut)
-        n, label = connected_components(graph, directed=False)
-        if n < 2:
-            continue
-        sizes = np.bincount(label, weights=incidence[posed].sum(axis=1).A1)
-        for k in range(n):
-            if k != int(np.argmax(sizes)):
-                found.add(frozenset(int(i) for i in posed[label == k]))
+        linked = shared >= cut
+        for removed in (None, *range(len(posed))):
+            keep = np.ones(len(posed), bool)
+            if removed is not None:
+                keep[removed] = False
+            n, label = connected_components(
+                sparse.csr_matrix(linked[np.ix_(keep, keep)]), directed=False
+            )
+            if n < 2:
+                continue
+            weight = np.bincount(label, weights=size[keep])
+            ids = posed[keep]
+            for k in range(n):
+                if k != int(np.argmax(weight)):
+                    found.add(frozenset(int(i) for i in ids[label == k]))
     return sorted(found, key=len)[: config.max_parts]
 
 
@@ -207,7 +298,16 @@ def _images_per_point(tracks: Tracks, use: np.ndarray) -> list[set[int]]:
     return out
 
 
-def _camera_information(problem) -> np.ndarray:
+@dataclass(frozen=True)
+class _Information:
+    """The adjusted block's normal equations with the points eliminated."""
+
+    s_cam: np.ndarray  # (6 C, 6 C) reduced camera matrix, camera-slot order
+    v_inv: np.ndarray  # (Q, 3, 3) inverse point blocks
+    w: np.ndarray  # (M, 6, 3) camera-point coupling per observation
+
+
+def _camera_information(problem) -> _Information:
     """Give the reduced camera matrix S (6 C, 6 C), points and intrinsics eliminated.
 
     In the problem's camera-slot order, unweighted by the variance factor. No gauge: S has
@@ -233,7 +333,7 @@ def _camera_information(problem) -> np.ndarray:
         ci = full[np.ix_(order, np.arange(n6, n6 + n_i))]
         ii = full[n6 : n6 + n_i, n6 : n6 + n_i]
         cam = cam - ci @ np.linalg.pinv(ii) @ ci.T
-    return cam
+    return _Information(cam, v_inv, nrm.w)
 
 
 def _similarity_motions(problem, slots: np.ndarray, centre: np.ndarray) -> np.ndarray:
@@ -267,30 +367,29 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def _inverse_psd(information: np.ndarray) -> np.ndarray:
-    """Give the inverse (n, n) of a symmetric PSD matrix; undetermined directions ~infinite.
+def _point_response(
+    info: _Information, problem, obs: np.ndarray, slots: np.ndarray, motions: np.ndarray
+) -> np.ndarray:
+    """Give how every point follows a motion of the part's cameras, (Q, 3, 7).
 
-    Scaled to unit diagonal first, so a motion is called undetermined by its conditioning,
-    not by its units (metres against radians).
+    The least-cost point increment for camera increments ``dc`` is ``-V^-1 W^T dc``; only
+    the part's cameras move (``motions`` (6 |P|, 7), rows in ``slots`` order), so only
+    their observations ``obs`` count. A point seen by the part alone follows it rigidly;
+    one held by other images too, partly. The intrinsics are held here.
     """
-    d = np.sqrt(np.maximum(np.diag(information), 1e-300))
-    w, v = np.linalg.eigh(information / np.outer(d, d))
-    w = np.maximum(w, 1e-14 * max(w[-1], 1e-300))
-    return (v / w) @ v.T / np.outer(d, d)
+    at = np.searchsorted(slots, problem.cam_of_obs[obs])
+    per_cam = motions.reshape(len(slots), 6, 7)[at]  # (m, 6, 7)
+    pull = np.matmul(info.w[obs].transpose(0, 2, 1), per_cam)  # (m, 3, 7)
+    total = np.zeros((len(problem.point_ids), 3, 7))
+    np.add.at(total, problem.pt_of_obs[obs], pull)
+    return -np.matmul(info.v_inv, total)
 
 
-def _largest_displacement(cov: np.ndarray, offsets: np.ndarray) -> float:
-    """Give the largest 1-sigma displacement of points at ``offsets`` (Q, 3) from the centre.
+def _largest_displacement(cov: np.ndarray, response: np.ndarray) -> float:
+    """Give the largest 1-sigma displacement of points moving by ``response`` (Q, 3, 7).
 
-    A point at offset o moves by ``A(o) m`` under the similarity ``m`` (7,), with
-    ``A(o) = [I, -[o]x, o]``; its 1-sigma is ``sqrt(trace(A cov A^T))``.
+    A point moves by ``B m`` under the part's motion ``m`` (7,) of covariance ``cov``;
+    its 1-sigma is ``sqrt(trace(B cov B^T))``.
     """
-    q = len(offsets)
-    a = np.zeros((q, 3, 7))
-    a[:, :, :3] = np.eye(3)
-    a[:, 0, 4], a[:, 0, 5] = offsets[:, 2], -offsets[:, 1]
-    a[:, 1, 3], a[:, 1, 5] = -offsets[:, 2], offsets[:, 0]
-    a[:, 2, 3], a[:, 2, 4] = offsets[:, 1], -offsets[:, 0]
-    a[:, :, 6] = offsets
-    var = np.einsum("qij,jk,qik->q", a, cov, a)
+    var = np.einsum("qij,jk,qik->q", response, cov, response)
     return float(np.sqrt(max(var.max(), 0.0)))

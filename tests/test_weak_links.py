@@ -85,11 +85,12 @@ def test_an_end_the_data_do_not_place_is_left_out_and_reported(lawnmower):
     links = rec.stats["weak_links"]
     assert [p["images"] for p in links["left_out"]] == [list(END)]
     assert report["summary"]["images_weakly_linked"]["left_out"] == list(END)
-    assert report["adjustment"]["weak_links"]["left_out"][0]["sigma_mm"] is None  # inf
+    assert report["adjustment"]["weak_links"]["left_out"][0]["sigma_with_scale_mm"] is None
     assert "left out: IMG_0000.jpg, IMG_0014.jpg, IMG_0015.jpg" in page
     part = links["left_out"][0]
     assert part["shared_corners"] == 8
-    assert part["sigma_mm"] == np.inf  # the end's scale about 0000's centre is free
+    assert part["sigma_with_scale_mm"] == np.inf  # its scale about 0000's centre is free
+    assert part["sigma_mm"] > 100.0  # and with the scale held, a hinge
     assert part["sigma_rotation_mrad"] > 20.0
     skipped = {s["image"]: s["reason"] for s in rec.skipped_images}
     assert set(END) <= set(skipped)
@@ -142,7 +143,7 @@ def test_the_motions_of_the_whole_block_cost_nothing(lawnmower):
         result.camera, tracks, result.cams_from_world, result.points_world, result.inlier,
         BundleConfig(),
     )  # fmt: skip
-    s_cam = _camera_information(problem)
+    s_cam = _camera_information(problem).s_cam
     every = np.arange(problem.n_cams)
     motions = _similarity_motions(problem, every, np.array([1.0, 18.0, 0.5]))
     information = motions.T @ s_cam @ motions
@@ -150,3 +151,29 @@ def test_the_motions_of_the_whole_block_cost_nothing(lawnmower):
     one = _similarity_motions(problem, every[:1], np.array([1.0, 18.0, 0.5]))
     held = np.diag(one.T @ s_cam @ one)
     assert np.all(np.abs(np.diag(information)) < 1e-7 * held)
+
+
+def test_images_tied_through_one_image_keep_the_design_scale_and_honest_sigmas(lawnmower):
+    # Without 0001, 0005, 0011 and 0013 the end is left out as before, and two more
+    # parts hang on one image each: 0006-0008 on 0009, 0002 and 0012 on 0003. Their
+    # scale about that image's centre moves no ray: it stays where the start (PnP on
+    # the design's corners) put it, and the covariance holds it there (it was a
+    # kilometre of sigma at every corner, rounding noise of a singular inverse).
+    _, truth, _ = lawnmower
+    obs = truth_observations(truth, 0.1, np.random.default_rng(4))
+    gone = ["IMG_0001.jpg", "IMG_0005.jpg", "IMG_0011.jpg", "IMG_0013.jpg"]
+    obs = obs.subset(~np.isin(_names(obs), gone))
+    rec, score = _run(lawnmower, obs)
+    links = rec.stats["weak_links"]
+    assert [p["images"] for p in links["left_out"]] == [list(END)]
+    scale_parts = {tuple(p["images"]) for p in links["scale_from_design"]}
+    hung = {("IMG_0006.jpg", "IMG_0007.jpg", "IMG_0008.jpg"), ("IMG_0002.jpg", "IMG_0012.jpg")}
+    assert hung <= scale_parts
+    assert all(p["sigma_with_scale_mm"] > 100.0 for p in links["scale_from_design"])
+    assert all(0.3 < p["sigma_mm"] < 2.0 for p in links["scale_from_design"])
+    sigma = rec.corner_sigma_mm()
+    assert 0.5 < np.nanmedian(sigma) < 3.0 and np.nanmax(sigma) < 6.0
+    assert 0.5 < score["corners_rms_mm"] < 2.0
+    assert 0.15 < score["canting_rmse_mrad"]["x"] < 0.7
+    assert 0.15 < score["canting_rmse_mrad"]["y"] < 0.7
+    assert 0.5 < score["canting_z_score_rms"] < 1.5

@@ -204,9 +204,10 @@ def _weak_links_line(links: dict | None) -> str:
     for verdict, key in (
         ("left out", "left_out"),
         ("kept, its place not measured", "weakly_linked_kept"),
+        ("scale from the design", "scale_from_design"),
     ):
         for part in links.get(key, []):
-            sigma = part.get("sigma_mm")
+            sigma = part.get("sigma_with_scale_mm")
             out.append(
                 f"{verdict}: {html.escape(', '.join(part['images']))} "
                 f"({part['shared_corners']} shared corners, placed to "

@@ -90,7 +90,7 @@ def _weakly_linked(links: dict | None) -> dict:
     links = links or {}
     return {
         key: sorted({n for part in links.get(key, []) for n in part["images"]})
-        for key in ("left_out", "weakly_linked_kept")
+        for key in ("left_out", "weakly_linked_kept", "scale_from_design")
     }
 
 
