@@ -259,27 +259,26 @@ def _candidate_parts(tracks: Tracks, use: np.ndarray, config: WeakLinkConfig) ->
     """Give the pieces (sets of image indices) the view graph falls into, smallest first.
 
     At each cut (edges of images sharing fewer corners removed), the graph's pieces, and
-    the pieces left when one image is taken out of it (an image that alone ties two
-    pieces leaves their relative scale free); the largest piece is the rest each time.
+    the pieces left when one of its articulation images is taken out (an image that alone
+    ties two pieces leaves their relative scale free); the largest piece is the rest.
     """
     img, pt = tracks.image_index[use], tracks.point_index[use]
     incidence = sparse.csr_matrix(
         (np.ones(len(img)), (img, pt)), shape=(tracks.n_images, tracks.n_points)
     )
     posed = np.flatnonzero(np.bincount(img, minlength=tracks.n_images) > 0)
-    shared = (incidence[posed] @ incidence[posed].T).toarray()
-    np.fill_diagonal(shared, 0)
+    shared = (incidence[posed] @ incidence[posed].T).tocsr()
+    shared.setdiag(0)
+    shared.eliminate_zeros()
     size = incidence[posed].sum(axis=1).A1  # observations per image: the rest is largest
     found: set[frozenset] = set()
     for cut in config.cut_points:
-        linked = shared >= cut
-        for removed in (None, *range(len(posed))):
+        linked = (shared >= cut).astype(np.int8).tocsr()
+        for removed in (None, *_articulation_points(linked)):
             keep = np.ones(len(posed), bool)
             if removed is not None:
                 keep[removed] = False
-            n, label = connected_components(
-                sparse.csr_matrix(linked[np.ix_(keep, keep)]), directed=False
-            )
+            n, label = connected_components(linked[keep][:, keep], directed=False)
             if n < 2:
                 continue
             weight = np.bincount(label, weights=size[keep])
@@ -288,6 +287,50 @@ def _candidate_parts(tracks: Tracks, use: np.ndarray, config: WeakLinkConfig) ->
                 if k != int(np.argmax(weight)):
                     found.add(frozenset(int(i) for i in ids[label == k]))
     return sorted(found, key=len)[: config.max_parts]
+
+
+def _articulation_points(graph: sparse.csr_matrix) -> list[int]:
+    """Give the vertices whose removal splits their piece of an undirected graph.
+
+    Tarjan's low-point test, iterative (a flight's chain of images would overflow
+    Python's recursion): a vertex is one if it is a root with two children in the
+    depth-first tree, or some child's subtree reaches no higher than the vertex.
+    """
+    n = graph.shape[0]
+    disc = np.full(n, -1)
+    low = np.zeros(n, int)
+    parent = np.full(n, -1)
+    found: set[int] = set()
+    clock = 0
+    for root in range(n):
+        if disc[root] >= 0:
+            continue
+        disc[root] = low[root] = clock
+        clock += 1
+        children = 0
+        stack = [(root, iter(graph.indices[graph.indptr[root] : graph.indptr[root + 1]]))]
+        while stack:
+            u, neighbours = stack[-1]
+            for w in neighbours:
+                if disc[w] < 0:
+                    parent[w] = u
+                    disc[w] = low[w] = clock
+                    clock += 1
+                    children += u == root
+                    stack.append((w, iter(graph.indices[graph.indptr[w] : graph.indptr[w + 1]])))
+                    break
+                if w != parent[u]:
+                    low[u] = min(low[u], disc[w])
+            else:
+                stack.pop()
+                if stack:
+                    p = stack[-1][0]
+                    low[p] = min(low[p], low[u])
+                    if p != root and low[u] >= disc[p]:
+                        found.add(int(p))
+        if children > 1:
+            found.add(root)
+    return sorted(found)
 
 
 def _images_per_point(tracks: Tracks, use: np.ndarray) -> list[set[int]]:

@@ -13,6 +13,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy import sparse
 
 from detect.observations import Observations
 from recon.analysis import AnalysisConfig, analyse
@@ -24,7 +25,12 @@ from recon.pipeline import PipelineConfig, design_points, reconstruct_from_obser
 from recon.report.report_html import report_html
 from recon.report.report_json import report_json_text
 from recon.tracks import tracks_from_observations
-from recon.weak_links import WeakLinkConfig, _camera_information, _similarity_motions
+from recon.weak_links import (
+    WeakLinkConfig,
+    _articulation_points,
+    _camera_information,
+    _similarity_motions,
+)
 from scenes.config import load_scene
 from scenes.observe import truth_observations
 from scenes.scene import build_scene, truth_dict
@@ -177,3 +183,15 @@ def test_images_tied_through_one_image_keep_the_design_scale_and_honest_sigmas(l
     assert 0.15 < score["canting_rmse_mrad"]["x"] < 0.7
     assert 0.15 < score["canting_rmse_mrad"]["y"] < 0.7
     assert 0.5 < score["canting_z_score_rms"] < 1.5
+
+
+def test_articulation_images_of_a_view_graph():
+    # a triangle 0-1-2, a tail 2-3-4, and 5-6 apart: 2 and 3 each split their piece
+    edges = [(0, 1), (1, 2), (0, 2), (2, 3), (3, 4), (5, 6)]
+    rows, cols = np.array(edges).T
+    graph = sparse.csr_matrix((np.ones(12), (np.r_[rows, cols], np.r_[cols, rows])), shape=(7, 7))
+    assert _articulation_points(graph) == [2, 3]
+    # a long chain (deeper than Python's recursion limit): every inner image
+    n = 3000
+    chain = sparse.diags([np.ones(n - 1), np.ones(n - 1)], [-1, 1], format="csr")
+    assert _articulation_points(chain) == list(range(1, n - 1))
