@@ -35,6 +35,8 @@ class FrameFit:
         Final Tukey weight (0 = treated as an outlier).
     rms_m : float
         Weighted RMS of the residuals.
+    outliers : int
+        Points given weight 0 (further from the design than Tukey's limit).
     """
 
     success: bool
@@ -43,6 +45,7 @@ class FrameFit:
     residuals_m: np.ndarray | None = None
     weight: np.ndarray | None = None
     rms_m: float = float("nan")
+    outliers: int = 0
 
 
 def fit_frame(
@@ -108,7 +111,7 @@ def fit_frame(
     outliers = int(np.sum(ok & (weight == 0)))
     message = f"{int(ok.sum())} points, {outliers} down-weighted to 0, rms {1000 * rms:.2f} mm"
     log.info("frame fit: %s, scale %.6f", message, sim.scale)
-    return FrameFit(True, message, sim, resid, weight, rms)
+    return FrameFit(True, message, sim, resid, weight, rms, outliers)
 
 
 def transform_covariance(covariance: np.ndarray, sim: Sim3) -> np.ndarray:

@@ -23,6 +23,8 @@ from recon.weak_links import PartLink, part_links
 
 log = logging.getLogger(__name__)
 
+MAX_FRAME_OUTLIERS = 0.05  # share of the corners the frame fit may reject before a warning
+
 
 class ReconstructionError(Exception):
     """The flight could not be reconstructed; the message says why, for a user."""
@@ -112,6 +114,15 @@ def reconstruct_from_observations(
     poses = [None if priors is None else priors.get(name) for name in tracks.image_names]
     tracks, result, frame, links = _adjust_linked(camera, tracks, poses, known, config)
     sim = frame.trough_from_recon
+    used = int(np.sum(np.isfinite(frame.residuals_m)))
+    if frame.outliers > max(MAX_FRAME_OUTLIERS * used, 4):
+        # a few facets far off the design are findings; a fifth of the corners at once
+        # was how a folded block looked before recon.weak_links (68 of 328)
+        log.warning(
+            "the frame fit took %d of %d corners as outliers, far from the design: a part "
+            "of the block folded against the rest, or facets badly off",
+            frame.outliers, used,
+        )  # fmt: skip
     points_trough = np.full((tracks.n_points, 3), np.nan)
     points_trough[result.point_valid] = sim.apply(result.points_world[result.point_valid])
     cov = np.full((tracks.n_points, 3, 3), np.nan)
@@ -163,7 +174,12 @@ def reconstruct_from_observations(
             "observations": len(tracks),
             "inliers": int(result.inlier.sum()),
         },
-        "frame_fit": {"message": frame.message, "scale": sim.scale, "rms_mm": 1e3 * frame.rms_m},
+        "frame_fit": {
+            "message": frame.message,
+            "scale": sim.scale,
+            "rms_mm": 1e3 * frame.rms_m,
+            "outliers": frame.outliers,
+        },
         "weak_links": links.stats(tracks.image_names),
         "gaps": {
             "pairs": gaps.pairs,

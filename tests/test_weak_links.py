@@ -10,6 +10,7 @@ pixels with 0.1 px of noise.
 from __future__ import annotations
 
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -109,14 +110,19 @@ def test_an_end_the_data_do_not_place_is_left_out_and_reported(lawnmower):
     assert 240 < rec.n_corners_reconstructed < 300  # the end's own corners are not measured
 
 
-def test_only_reporting_keeps_the_end_and_says_so(lawnmower):
+def test_only_reporting_keeps_the_end_and_says_so(lawnmower, caplog):
     _, truth, _ = lawnmower
     obs = _without_link(truth_observations(truth, 0.1, np.random.default_rng(1)), 0, None)
-    rec, _ = _run(lawnmower, obs, WeakLinkConfig(leave_out=False))
+    with caplog.at_level(logging.WARNING, logger="recon.pipeline"):
+        rec, _ = _run(lawnmower, obs, WeakLinkConfig(leave_out=False))
     links = rec.stats["weak_links"]
     assert links["left_out"] == []
     assert [p["images"] for p in links["weakly_linked_kept"]] == [list(END)]
     assert not any(s["image"] in END for s in rec.skipped_images)
+    # the fold kept, the frame fit takes the end's corners as outliers, and says so
+    assert 40 < rec.stats["frame_fit"]["outliers"] < 100
+    said = " ".join(r.getMessage() for r in caplog.records)
+    assert "weakly linked" in said and "frame fit took" in said
 
 
 def test_a_thin_link_the_data_fix_is_kept(lawnmower):
