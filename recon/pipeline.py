@@ -164,7 +164,9 @@ def reconstruct_from_observations(
         config.gaps,
     )
     corners, corner_cov = gaps.corners_m, gaps.cov_m2
+    sigma_mm = _corner_sigmas_mm(corner_cov, config.block.weak_links.max_sigma_mm)
     stats = {
+        "corner_sigma_mm": sigma_mm,
         "bundle": {
             "message": result.message,
             "cost": result.cost,
@@ -217,6 +219,30 @@ def reconstruct_from_observations(
         stats=stats,
         skipped_images=skipped,
     )
+
+
+def _corner_sigmas_mm(cov_m2: np.ndarray, limit_mm: float) -> dict:
+    """Give the median and largest corner sigma (mm) of (R, C, 4, 3, 3) covariances.
+
+    The weak-link test looks at the pieces the view graph falls into; a weakness it has
+    no piece for (a link of many corners along one line) still shows here, as corners
+    far less sure than the rest: warned about beyond ``limit_mm``. Not relative to the
+    median: in the gauge of all the points a weak part inflates every sigma (the folded
+    lawnmower end, kept: median 32 mm, 186 mm at most; the whole flight at 0.3 px of
+    noise: median 1.8 mm, 4.4 mm at most).
+    """
+    sigma = 1e3 * np.sqrt(np.trace(cov_m2, axis1=-2, axis2=-1)).reshape(-1)
+    sigma = sigma[np.isfinite(sigma)]
+    if len(sigma) == 0:
+        return {"median": None, "max": None, "beyond_limit": 0}
+    beyond = int(np.sum(sigma > limit_mm))
+    if beyond:
+        log.warning(
+            "%d corners are placed to worse than %.1f mm (1 sigma, up to %.1f mm, median "
+            "%.1f mm): a part of the block weakly tied to the rest, or noisy corners",
+            beyond, limit_mm, sigma.max(), np.median(sigma),
+        )  # fmt: skip
+    return {"median": float(np.median(sigma)), "max": float(sigma.max()), "beyond_limit": beyond}
 
 
 @dataclass(frozen=True)

@@ -108,6 +108,8 @@ def test_an_end_the_data_do_not_place_is_left_out_and_reported(lawnmower):
     assert 0.1 < score["canting_rmse_mrad"]["x"] < 0.5
     assert 0.1 < score["canting_rmse_mrad"]["y"] < 0.5
     assert 240 < rec.n_corners_reconstructed < 300  # the end's own corners are not measured
+    assert rec.stats["corner_sigma_mm"]["beyond_limit"] == 0
+    assert 0.3 < rec.stats["corner_sigma_mm"]["max"] < 3.0
 
 
 def test_only_reporting_keeps_the_end_and_says_so(lawnmower, caplog):
@@ -121,6 +123,9 @@ def test_only_reporting_keeps_the_end_and_says_so(lawnmower, caplog):
     assert not any(s["image"] in END for s in rec.skipped_images)
     # the fold kept, the frame fit takes the end's corners as outliers, and says so
     assert 40 < rec.stats["frame_fit"]["outliers"] < 100
+    # and the end's corners are far less sure than the rest (the hinge is weak, not null)
+    assert rec.stats["corner_sigma_mm"]["beyond_limit"] > 40
+    assert rec.stats["corner_sigma_mm"]["max"] > 50.0
     said = " ".join(r.getMessage() for r in caplog.records)
     assert "weakly linked" in said and "frame fit took" in said
 
