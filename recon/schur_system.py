@@ -413,13 +413,16 @@ def _inverse_holding_nulls(k: np.ndarray) -> np.ndarray:
     A block can have motions the data do not fix besides the gauge (images tied to the
     rest through one image: their scale about its centre moves no ray). K^-1 is then
     rounding noise (point sigmas of kilometres on a lawnmower flight); the pseudo-inverse
-    gives the covariance with those motions held where the start put them. Decided on
-    the eigenvalues of K scaled to a unit diagonal (the gauge rows have none), so by the
-    conditioning, not the units.
+    of K scaled to a unit diagonal (the gauge rows have none), scaled back, is a
+    generalised inverse: the covariance with those motions held where the start put them
+    (their weighted combination, the unit-diagonal metric's, fixed), and which motions
+    count as null is decided by the conditioning, not by the units.
     """
     try:
         inverse = np.linalg.inv(k)
-        if np.abs(k @ inverse - np.eye(len(k))).max() < NULL_CHECK:
+        # K K^-1 = I on a few random probes: O(n^2), where the full product doubled the cost
+        probe = np.random.default_rng(0).normal(size=(len(k), 4))
+        if np.abs(k @ (inverse @ probe) - probe).max() < NULL_CHECK * np.abs(probe).max():
             return inverse
     except np.linalg.LinAlgError:
         pass

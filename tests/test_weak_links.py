@@ -25,6 +25,7 @@ from recon.bundle_problem import build_problem
 from recon.pipeline import PipelineConfig, design_points, reconstruct_from_observations
 from recon.report.report_html import report_html
 from recon.report.report_json import report_json_text
+from recon.schur_system import _inverse_holding_nulls
 from recon.tracks import tracks_from_observations
 from recon.weak_links import (
     WeakLinkConfig,
@@ -206,3 +207,24 @@ def test_articulation_images_of_a_view_graph():
     n = 3000
     chain = sparse.diags([np.ones(n - 1), np.ones(n - 1)], [-1, 1], format="csr")
     assert _articulation_points(chain) == list(range(1, n - 1))
+
+
+def test_the_reduced_inverse_holds_only_true_nulls():
+    # a bordered (indefinite) matrix as the covariance inverts: regular, it is inverted
+    # as it is; with a null motion besides, a generalised inverse (that motion held, in
+    # the unit-diagonal metric), where a plain inverse gave rounding noise
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(12, 12))
+    spd = a @ a.T + np.diag(np.r_[np.full(6, 1e6), np.ones(6)])  # units far apart
+    border = rng.normal(size=(12, 2))
+    k = np.block([[spd, border], [border.T, np.zeros((2, 2))]])
+    assert np.allclose(_inverse_holding_nulls(k), np.linalg.inv(k))
+    null = np.linalg.svd(border.T)[2][-1]  # a motion the constraints allow
+    projector = np.eye(12) - np.outer(null, null)
+    singular = k.copy()
+    singular[:12, :12] = projector @ spd @ projector  # which the data do not see
+    held = _inverse_holding_nulls(singular)
+    assert np.allclose(singular @ held @ singular, singular, atol=1e-6 * np.abs(singular).max())
+    assert np.allclose(held, held.T)
+    # a generalised inverse of the size of the regular one's, not rounding noise (1e16)
+    assert 1e-3 < np.abs(held).max() / np.abs(np.linalg.inv(k)).max() < 1e3
