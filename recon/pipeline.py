@@ -314,11 +314,18 @@ def _adjust_linked(
     """
     wl = config.block.weak_links
     left_out: list[PartLink] = []
+    previous = None
     while True:  # ends: each pass leaves out a part, at most max_left_out of them
         result = reconstruct_block(camera, tracks, poses, known, config.block)
+        frame = fit_frame(result.points_world, known) if result.success else None
+        if previous is not None and not (result.success and frame.success):
+            # what is left does not stand alone: the part stays in, reported, not measured
+            names = ", ".join(tracks.image_names[i] for i in left_out[-1].images)
+            log.warning("without images %s the rest does not stand alone: kept", names)
+            tracks, result, frame, tested = previous
+            return tracks, result, frame, _Links(tuple(left_out[:-1]), tuple(tested), True)
         if not result.success:
             raise ReconstructionError(result.message)
-        frame = fit_frame(result.points_world, known)
         if not frame.success:
             raise ReconstructionError(f"frame fit to the design failed: {frame.message}")
         if not wl.enabled:
@@ -345,6 +352,7 @@ def _adjust_linked(
             return tracks, result, frame, _Links(tuple(left_out), tuple(tested), True)
         # the worst part only: without it, another part's link may be another one
         left_out.append(weak[0])
+        previous = (tracks, result, frame, tested)
         tracks = tracks.subset(~np.isin(tracks.image_index, weak[0].images))
 
 

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from scipy import sparse
 
+import recon.pipeline
 from detect.observations import Observations
 from recon.analysis import AnalysisConfig, analyse
 from recon.analysis.score import score_against_truth
@@ -28,6 +29,7 @@ from recon.report.report_json import report_json_text
 from recon.schur_system import _inverse_holding_nulls
 from recon.tracks import tracks_from_observations
 from recon.weak_links import (
+    PartLink,
     WeakLinkConfig,
     _articulation_points,
     _camera_information,
@@ -228,3 +230,18 @@ def test_the_reduced_inverse_holds_only_true_nulls():
     assert np.allclose(held, held.T)
     # a generalised inverse of the size of the regular one's, not rounding noise (1e16)
     assert 1e-3 < np.abs(held).max() / np.abs(np.linalg.inv(k)).max() < 1e3
+
+
+def test_a_part_whose_rest_cannot_stand_alone_is_kept_and_reported(lawnmower, monkeypatch):
+    # Declared unplaced, all images but one: without them nothing can be adjusted, so
+    # the flight is kept whole, the part reported as kept, not left out.
+    _, truth, _ = lawnmower
+    obs = truth_observations(truth, 0.1, np.random.default_rng(5))
+    part = PartLink(tuple(range(1, 16)), 300, 10, np.inf, np.inf, np.inf, np.inf, "not_placed")
+    monkeypatch.setattr(recon.pipeline, "part_links", lambda *args: [part])
+    rec, score = _run(lawnmower, obs)
+    links = rec.stats["weak_links"]
+    assert links["left_out"] == []
+    assert len(links["weakly_linked_kept"]) == 1
+    assert not rec.skipped_images
+    assert 0.3 < score["corners_rms_mm"] < 1.2
