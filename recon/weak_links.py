@@ -241,7 +241,7 @@ def _verdict(
     sigma_mm = _largest_displacement(cov, response) * mm_per_unit
     rot = np.sqrt(max(np.linalg.eigvalsh(cov[3:6, 3:6])[-1], 0.0)) * 1e3
     scale = float("inf") if scale_null else np.sqrt(max(cov[6, 6], 0.0)) * 1e6
-    sigma_mm, rot, scale = (v if v < UNBOUNDED_MM else float("inf") for v in (sigma_mm, rot, scale))
+    sigma_mm, rot, scale = (x if x < UNBOUNDED_MM else float("inf") for x in (sigma_mm, rot, scale))
     free_mm = float("inf") if scale_null or rotation_null else sigma_mm
     # the rotation carries into canting only where the part alone measures a facet: a
     # part seeing only corners other images hold moves them by sigma_mm at most
