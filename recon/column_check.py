@@ -73,6 +73,11 @@ class ColumnVerdict:
     ambiguous : bool
         Another offset is about as well supported, and the prior cannot rule it out.
     message : str
+    offset_m : float
+        The move along y that relabels the grid by ``shift`` columns.
+    tied_offsets_m : tuple of float
+        Ambiguous: the moves of the labellings the image and the prior cannot tell apart
+        (``offset_m`` first), when every labelling the prior allows was scored.
     """
 
     shift: int
@@ -80,10 +85,8 @@ class ColumnVerdict:
     ambiguous: bool
     message: str
     scores: dict[int, float] = field(default_factory=dict)
-    offset_m: float = 0.0  # the move along y that relabels the grid by ``shift`` columns
-    # Ambiguous between labellings: the moves of each (``offset_m`` first), for a flight
-    # to tell them apart by what its other images make of the corners (recon.tied_ids).
-    tied_offsets_m: tuple[float, ...] = ()
+    offset_m: float = 0.0
+    tied_offsets_m: tuple[float, ...] = ()  # for a flight to settle (recon.tied_ids)
 
 
 def column_pitch_m(design: TroughDesign) -> float:
@@ -110,15 +113,21 @@ def module_period(design: TroughDesign) -> tuple[int, float]:
     Returns
     -------
     (int, float)
-        k and offset_m such that every column c with a column c + k has it ``offset_m``
-        further along y, with the same extent (to a millimetre); (0, 0.0) if none does.
+        k and offset_m such that every column c with a column c + k has it about
+        ``offset_m`` further along y, with about the same extent; (0, 0.0) if none does.
         1 for a single module of evenly spaced facets; a collector's columns per module
         (7 for ET-150) when its module gaps are wider than its facet gaps.
+
+    "About" is to half the narrowest gap between columns (at least a millimetre): an
+    image that tells a 10 mm facet gap from a 310 mm module gap cannot tell a module
+    gap from one a few millimetres wider, as a surveyed collector's columns may be.
     """
     y = design.y_edges_m
+    gaps = y[1:, 0] - y[:-1, 1]
+    tolerance = max(1e-3, 0.5 * float(gaps.min())) if len(gaps) else 1e-3
     for k in range(1, design.n_cols):
         moved = y[k:] - y[:-k]  # (C - k, 2)
-        if np.ptp(moved) <= 1e-3:
+        if np.ptp(moved) <= tolerance:
             return k, float(moved.mean())
     return 0, 0.0
 
@@ -229,12 +238,14 @@ def column_verdict(
     period, period_m = module_period(design)
     if period > 1:
         for sign in (-1, 1):
-            for m in range(1, design.n_cols // period + 1):
+            for m in range(1, design.n_cols // period):  # moves that keep a module in
                 k = top + sign * m * period
                 offset = offsets_m[top] + sign * m * period_m
                 if prior_off_m(offset) - prior_off(top) >= config.prior_sigmas:
                     break
-                if k in support and abs(offsets_m[k] - offset) <= 1e-3:
+                if k in support:
+                    # Already scored (the column search of a small collector reaches a
+                    # module): that hypothesis stands.
                     continue
                 offsets_m[k] = offset
                 support[k] = _count(
@@ -264,12 +275,20 @@ def column_verdict(
         )  # fmt: skip
     rivals = [k for k in tied if k != best and prior_off(k) - prior_off(best) < config.prior_sigmas]
     if rivals:
+        # The labellings are given for a flight to settle (recon.tied_ids) only if every
+        # one the prior allows was scored: on evenly spaced columns (no module gaps) the
+        # column search stops three columns out.
+        allowed = [
+            k for k in range(1 - design.n_cols, design.n_cols)
+            if prior_off_m(k * pitch) - prior_off(best) < config.prior_sigmas
+        ]  # fmt: skip
+        complete = period > 1 or all(k in support for k in allowed)
+        tied_offsets = tuple(offsets_m[k] for k in [best, *sorted(rivals)]) if complete else ()
         return ColumnVerdict(
             best, counts, True,
             f"column offset ambiguous: offsets {sorted(rivals)} score"
             f" {[scores[k] for k in sorted(rivals)]} against {scores[best]} (facet edges shown"
             f" less not shown, margin {margin:.0f}), and the prior ({prior_sigma_m:.1f} m)"
-            " cannot tell them apart", scores, offsets_m[best],
-            tuple(offsets_m[k] for k in [best, *sorted(rivals)]),
+            " cannot tell them apart", scores, offsets_m[best], tied_offsets,
         )  # fmt: skip
     return ColumnVerdict(best, counts, False, "", scores, offsets_m[best])

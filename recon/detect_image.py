@@ -151,8 +151,8 @@ class ImageDetection:
         image alone (see recon.no_prior), not consistent across views.
     alternatives : tuple of Observations
         Skipped as ambiguous: the corners under each labelling the image and the prior
-        cannot tell apart, the likeliest first (a flight may settle them:
-        recon.tied_ids).
+        cannot tell apart, the prior's nearest first, empty for one that did not measure
+        (a flight may settle them: recon.tied_ids).
     """
 
     observations: Observations
@@ -170,7 +170,7 @@ class _Tied:
     passes' result under each (the prior's nearest first), and why."""
 
     message: str
-    fines: tuple[tuple[Rigid3, Prediction, CornerMeasurements], ...]
+    fines: tuple[tuple[Rigid3, Prediction, CornerMeasurements] | None, ...]  # None: failed
 
 
 def _fine(
@@ -334,10 +334,10 @@ def _from_prior(
     if verdict.ambiguous and verdict.tied_offsets_m:
         fines = (_fine(grey, camera, design, moved_along_y(fine[0], m), noise, config)
                  for m in verdict.tied_offsets_m)  # fmt: skip
-        return _Tied(verdict.message, tuple(f for f in fines if not isinstance(f, str)))
+        return _Tied(verdict.message, tuple(None if isinstance(f, str) else f for f in fines))
     if verdict.ambiguous:
         return verdict.message
-    if verdict.shift != 0:
+    if verdict.offset_m != 0.0:
         log.debug("%s: grid moved by %d columns", name, verdict.shift)
         moved = moved_along_y(fine[0], verdict.offset_m)
         fine = _fine(grey, camera, design, moved, noise, config)
@@ -410,8 +410,13 @@ def _detect(
     else:
         fine = _from_prior(grey, camera, design, prior, noise, config, name)
     if isinstance(fine, _Tied):
-        found = (_finish(grey, camera, design, f, noise, config, name, method) for f in fine.fines)
-        alternatives = tuple(r.observations for r in found if not r.skipped)
+        # A labelling that does not measure stays as an empty set: the flight then cannot
+        # rule it out, and leaves the image out.
+        found = (
+            None if f is None else _finish(grey, camera, design, f, noise, config, name, method)
+            for f in fine.fines
+        )  # fmt: skip
+        alternatives = tuple(empty if r is None or r.skipped else r.observations for r in found)
         result = ImageDetection(empty, None, fine.message, alternatives=alternatives)
     elif not isinstance(fine, str):
         result = _finish(grey, camera, design, fine, noise, config, name, method)

@@ -104,6 +104,7 @@ def run_flight(
     )  # fmt: skip
     timings["detect_s"] = time.perf_counter() - start
     observations = Observations.concatenate([d.observations for d in detections])
+    write_atomic(out / "observations.csv", observations.to_csv())
     skipped = {d.image: d.skipped for d in detections if d.skipped}
     log.info(
         "%d corners in %d of %d images (%d skipped)",
@@ -115,15 +116,15 @@ def run_flight(
         reconstruction = reconstruct_from_observations(
             observations, camera, design, priors or None, config.pipeline
         )
-        tied = [d for d in detections if d.alternatives]
-        if tied and config.tied_ids.enabled:
-            observations, reconstruction = _settle_tied(
-                tied, observations, reconstruction, skipped, priors, config
-            )
     except ReconstructionError as exc:
         raise InputError(f"{images[0].parent}: the flight cannot be reconstructed: {exc}") from None
+    tied = [d for d in detections if d.alternatives]
+    if tied and config.tied_ids.enabled:
+        observations, reconstruction = _settle_tied(
+            tied, observations, reconstruction, skipped, camera, priors, config
+        )
+        write_atomic(out / "observations.csv", observations.to_csv())
     timings["reconstruct_s"] = time.perf_counter() - start
-    write_atomic(out / "observations.csv", observations.to_csv())
     skipped = [{"image": name, "reason": reason} for name, reason in skipped.items()]
     done = {s["image"] for s in skipped}
     skipped += [s for s in reconstruction.skipped_images if s["image"] not in done]
@@ -145,30 +146,42 @@ def _settle_tied(
     observations: Observations,
     reconstruction: Reconstruction,
     skipped: dict[str, str],
+    camera: Camera,
     priors: dict[str, Rigid3],
     config: JobConfig,
 ) -> tuple[Observations, Reconstruction]:
-    """Give the flight with the ambiguous images the block settles (recon.tied_ids), and
-    adjusted again; ``skipped`` loses those and says why of the others."""
+    """Give the flight with the ambiguous images the block settles (recon.tied_ids),
+    adjusted again; ``skipped`` (image: reason) loses those and says why of the others.
+
+    When the flight with them cannot be adjusted, it is given as it was without them."""
     settled, left_out, taken = [], [], []
+    reasons = dict(skipped)
     for result in tied:
         verdict = settle(reconstruction, result.alternatives, config.tied_ids)
         if verdict.chosen is None:
-            skipped[result.image] = f"{skipped[result.image]}; {verdict.message}"
+            reasons[result.image] = f"{skipped[result.image]}; {verdict.message}"
             left_out.append(result.image)
             continue
         log.info("%s: %s", result.image, verdict.message)
-        del skipped[result.image]
+        del reasons[result.image]
         settled.append(result.image)
         taken.append(result.alternatives[verdict.chosen])
+    joined, again = observations, reconstruction
     if taken:
-        observations = Observations.concatenate([observations, *taken])
-        reconstruction = reconstruct_from_observations(
-            observations, reconstruction.camera, reconstruction.design, priors or None,
-            config.pipeline,
-        )  # fmt: skip
-    stats = {**reconstruction.stats, "tied_ids": {"settled": settled, "left_out": left_out}}
-    return observations, replace(reconstruction, stats=stats)
+        joined = Observations.concatenate([observations, *taken])
+        try:
+            again = reconstruct_from_observations(
+                joined, camera, reconstruction.design, priors or None, config.pipeline
+            )
+        except ReconstructionError as exc:
+            log.warning("the flight with its settled images cannot be adjusted (%s)", exc)
+            joined, again = observations, reconstruction
+            reasons = {**reasons, **{n: f"{skipped[n]}; settled, but {exc}" for n in settled}}
+            left_out, settled = left_out + settled, []
+    skipped.clear()
+    skipped.update(reasons)
+    stats = {**again.stats, "tied_ids": {"settled": settled, "left_out": left_out}}
+    return joined, replace(again, stats=stats)
 
 
 def _write_colmap_model(folder: Path, reconstruction: Reconstruction) -> None:

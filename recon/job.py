@@ -31,7 +31,7 @@ from recon.transforms import Rigid3
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 1  # bump when the cache's format changes
+CACHE_VERSION = 2  # bump when the cache's format changes (2: alternatives)
 # The recon modules of the detector (besides detect/): their code is part of the cache key.
 _DETECTOR_MODULES = (
     "camera", "chamfer_fit", "checks", "clicks", "coarse_pose", "column_check", "cross_check",

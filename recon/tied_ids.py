@@ -37,7 +37,11 @@ class TiedIdsConfig(FromTable):
     TABLE: ClassVar[str] = "reconstruction.tied_ids"
 
     enabled: bool = True
-    min_corners: int = 12  # of a labelling's corners, the block must have this many
+    min_corners: int = 12  # of a labelling's corners, the block must have this many ...
+    # ... placed to this (mm, 1 sigma, largest axis): a module's facets differ from the
+    # next's by millimetres, and a corner the block holds worse cannot tell them (a folded
+    # or weakly linked part's corners are at metres).
+    max_corner_sigma_mm: float = 2.0
     # The right labelling's residuals, at most this many times (at the median) what the
     # block's corners and the image's noise allow (a labelling that fits a badly placed
     # part of the block is no answer) ...
@@ -50,13 +54,14 @@ class TiedIdsConfig(FromTable):
     def __post_init__(self) -> None:
         if (
             self.min_corners < 6
+            or self.max_corner_sigma_mm <= 0
             or self.max_sigmas <= 1
             or self.min_rival_ratio <= 1
             or self.noise_floor_px <= 0
         ):
             raise ValueError(
                 "tied_ids: min_corners must be >= 6, max_sigmas and min_rival_ratio > 1,"
-                " noise_floor_px > 0"
+                " max_corner_sigma_mm and noise_floor_px > 0"
             )
 
 
@@ -101,18 +106,28 @@ def resection_residuals(
     config: TiedIdsConfig,
 ) -> tuple[float, float]:
     """Give the median residual of ``observations`` (one image) resected against the
-    block's corners seen in two views or more, in px and in the sigmas those corners'
-    covariance and ``noise_px`` (per axis) allow; NaN when fewer than ``min_corners`` are,
-    inf when no pose is found."""
+    block's corners seen in two views or more and placed to ``max_corner_sigma_mm``, in px
+    and in the sigmas those corners' covariance and ``noise_px`` (per axis) allow; NaN
+    when fewer than ``min_corners`` are, inf when no pose is found."""
     rec = reconstruction
     r, c, k = observations.row, observations.col, observations.corner
     inside = (r >= 0) & (r < rec.design.n_rows) & (c >= 0) & (c < rec.design.n_cols)
     r, c, k, uv = r[inside], c[inside], k[inside], observations.uv_px[inside]
     points = rec.corners_trough_m[r, c, k]  # (n, 3)
-    known = np.isfinite(points).all(axis=1) & (rec.corner_views[r, c, k] >= 2)
+    cov = rec.corner_cov_trough_m2[r, c, k]  # (n, 3, 3)
+    finite = np.isfinite(cov).all(axis=(1, 2))
+    worst_sigma_mm = np.full(len(cov), np.inf)
+    if finite.any():
+        largest = np.linalg.eigvalsh(cov[finite])[:, -1]
+        worst_sigma_mm[finite] = 1e3 * np.sqrt(np.maximum(largest, 0.0))
+    known = (
+        np.isfinite(points).all(axis=1)
+        & (rec.corner_views[r, c, k] >= 2)
+        & (worst_sigma_mm <= config.max_corner_sigma_mm)
+    )
     if known.sum() < config.min_corners:
         return float("nan"), float("nan")
-    points, uv, cov = points[known], uv[known], rec.corner_cov_trough_m2[r, c, k][known]
+    points, uv, cov = points[known], uv[known], cov[known]
     start, _ = pnp_pose(rec.camera, points, uv)
     if start is None:
         return float("inf"), float("inf")
@@ -121,7 +136,7 @@ def resection_residuals(
         return float("inf"), float("inf")
     # The corners' own uncertainty, seen from this camera (n, 2, 2), and the image's noise.
     jac = rec.camera.project_jacobian(pose.apply(points)) @ pose.rotation  # (n, 2, 3)
-    cov_uv = jac @ np.nan_to_num(cov, nan=0.0) @ jac.transpose(0, 2, 1)
+    cov_uv = jac @ cov @ jac.transpose(0, 2, 1)
     sigma_px = np.sqrt(0.5 * np.trace(cov_uv, axis1=1, axis2=2) + noise_px**2)
     median_sigmas = float(np.median(residual_px / sigma_px)) / _RAYLEIGH_MEDIAN
     return float(np.median(residual_px)), median_sigmas
@@ -149,6 +164,8 @@ def settle(
     shown = ", ".join(f"{m:.2f}" for m in medians)
     if len(medians) < 2:
         return TiedVerdict(None, medians, sigmas, "fewer than two labellings to compare")
+    if any(len(a) == 0 for a in alternatives):
+        return TiedVerdict(None, medians, sigmas, "a tied labelling gave no corners to test")
     if not np.isfinite(medians).all():
         return TiedVerdict(
             None, medians, sigmas,
@@ -163,7 +180,9 @@ def settle(
             f"no labelling fits the flight's corners (median residuals {shown} px, the best"
             f" {sigmas[order[0]]:.1f} sigmas)",
         )  # fmt: skip
-    if not second >= config.min_rival_ratio * best:
+    # (Against the noise floor too: on noise-free corners two labellings' zeros differ
+    # by round-off alone.)
+    if not second >= config.min_rival_ratio * max(best, config.noise_floor_px):
         return TiedVerdict(
             None, medians, sigmas,
             f"the flight's corners fit its labellings alike (median residuals {shown} px)",

@@ -14,6 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 from bench_job import rendered
 
 from recon.analysis.score import score_against_truth
@@ -29,7 +30,8 @@ SCENE = "et150-lawnmower"
 
 def run() -> dict:
     """Give flight_canting_rmse_mrad, flight_canting_z_score, flight_corners_rms_mm, the
-    images used, settled by the flight (recon.tied_ids) and left out, and the time."""
+    images used, settled by the flight (recon.tied_ids) and left out, the wrong ids among
+    the observations the reconstruction used, and the time."""
     logging.getLogger("recon").setLevel(logging.ERROR)
     folder = rendered(SCENE)
     truth = json.loads((folder / "truth.json").read_text())
@@ -45,6 +47,21 @@ def run() -> dict:
         seconds = time.perf_counter() - start
     rec = outcome.reconstruction
     score = score_against_truth(outcome.analysis, rec, truth)
+    # Ids against truth: an observation more than 3 px from its own id's true pixel, or
+    # of a corner out of view, is a wrong id (the settled images' included).
+    true_px = {
+        (im["image"], c["row"], c["col"], c["corner"]): (c["u"], c["v"])
+        for im in truth["images"] for c in im["corners"]
+    }  # fmt: skip
+    obs = rec.observations
+    wrong = 0
+    for j in range(len(obs)):
+        key = (
+            obs.image_names[obs.image_index[j]],
+            *map(int, (obs.row[j], obs.col[j], obs.corner[j])),
+        )
+        u, v = true_px.get(key, (None, None))
+        wrong += u is None or float(np.hypot(obs.uv_px[j, 0] - u, obs.uv_px[j, 1] - v)) > 3.0
     tied = rec.stats.get("tied_ids", {"settled": [], "left_out": []})
     return {
         "flight_scene": SCENE,
@@ -54,6 +71,7 @@ def run() -> dict:
         "flight_images": len(images),
         "flight_images_used": len(images) - len(rec.skipped_images),
         "flight_images_settled_by_flight": len(tied["settled"]),
+        "flight_wrong_ids": wrong,
         "flight_skipped": [f"{s['image']}: {s['reason']}" for s in rec.skipped_images],
         "flight_s": round(seconds, 1),
     }

@@ -107,6 +107,10 @@ def test_module_period_is_the_columns_of_a_module(collector_view):
     assert period == 3
     assert period_m == pytest.approx(2.14)  # 1.84 m of facets and a 0.3 m gap
     assert module_period(small_scene().design) == (1, pytest.approx(0.62))
+    # A surveyed collector's module gaps may differ by millimetres: still a module.
+    y = scene.design.y_edges_m.copy()
+    y[6:] += 0.003  # the second module gap 3 mm wider
+    assert module_period(replace(scene.design, y_edges_m=y))[0] == period
 
 
 def test_column_check_undoes_a_whole_module_shift(collector_view):
@@ -117,7 +121,8 @@ def test_column_check_undoes_a_whole_module_shift(collector_view):
     assert not verdict.ambiguous, verdict.message
     assert verdict.shift == -period
     assert verdict.offset_m == pytest.approx(-period_m)
-    assert verdict.scores[-period] == verdict.scores[0]  # the image cannot tell them apart
+    # The image cannot tell them apart (scores within the smallest margin).
+    assert abs(verdict.scores[-period] - verdict.scores[0]) < 3.0
 
 
 def test_a_module_shift_the_prior_cannot_rule_out_drops_the_image(collector_view):
@@ -127,7 +132,8 @@ def test_a_module_shift_the_prior_cannot_rule_out_drops_the_image(collector_view
     assert period not in sharp.scores  # 2.14 m is 4.3 sigmas off: not even tried
     loose = _module_verdict(collector_view, scene.cam_from_world[0], 2.0)
     assert loose.ambiguous
-    assert "ambiguous" in loose.message and str(period) in loose.message
+    assert f"offsets [{-period}, {period}]" in loose.message
+    assert len(loose.tied_offsets_m) == 3 and loose.tied_offsets_m[0] == 0.0
 
 
 @pytest.mark.parametrize(

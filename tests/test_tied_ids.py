@@ -78,6 +78,16 @@ def test_identical_modules_are_not_settled(lawnmower):
     assert "alike" in verdict.message
 
 
+def test_noise_free_identical_modules_are_not_settled_by_round_off(lawnmower):
+    # Both labellings fit to zero: their ratio is round-off, and must not decide.
+    scene, _ = lawnmower
+    exact = project_block(scene.camera, scene.cam_from_world, scene.design).observations
+    block_obs, alternatives = _split(replace(exact, image_names=scene.image_names), TIED)
+    verdict = settle(_block(scene, block_obs), alternatives)
+    assert verdict.chosen is None
+    assert max(verdict.median_px) < 1e-3
+
+
 def test_labellings_the_block_does_not_hold_are_not_settled(lawnmower):
     # The block has no corner of columns 7 to 15 when the images seeing them are left out.
     scene, truth = lawnmower
@@ -111,7 +121,7 @@ def test_the_flight_takes_the_settled_labelling_and_adjusts_again(lawnmower):
         ImageResult(TIED, Observations.empty((TIED,)), skipped[TIED], alternatives=alternatives)
     ]
     priors = dict(zip(scene.image_names, scene.prior_cam_from_world, strict=True))
-    joined, rec = _settle_tied(tied, block_obs, first, skipped, priors, JobConfig())
+    joined, rec = _settle_tied(tied, block_obs, first, skipped, scene.camera, priors, JobConfig())
     assert not skipped and rec.stats["tied_ids"] == {"settled": [TIED], "left_out": []}
     assert len(joined) == len(obs)
     index = joined.image_names.index(TIED)
@@ -119,3 +129,26 @@ def test_the_flight_takes_the_settled_labelling_and_adjusts_again(lawnmower):
         np.sort(joined.col[joined.image_index == index]), np.sort(alternatives[1].col)
     )
     assert TIED in rec.image_names and rec.cams_from_trough[rec.image_names.index(TIED)] is not None
+
+
+def test_an_image_the_flight_does_not_settle_stays_out_and_says_why(lawnmower):
+    from recon.flight import _settle_tied
+    from recon.job import ImageResult
+    from recon.job_config import JobConfig
+
+    scene, truth = lawnmower
+    obs = truth_observations(truth, 0.1, np.random.default_rng(8))
+    block_obs, (moved, right) = _split(obs, TIED)
+    first = _block(scene, block_obs)
+    skipped = {TIED: "column offset ambiguous"}
+    # One labelling did not measure: the flight cannot rule it out.
+    alternatives = (Observations.empty((TIED,)), right, moved)
+    tied = [
+        ImageResult(TIED, Observations.empty((TIED,)), skipped[TIED], alternatives=alternatives)
+    ]
+    priors = dict(zip(scene.image_names, scene.prior_cam_from_world, strict=True))
+    joined, rec = _settle_tied(tied, block_obs, first, skipped, scene.camera, priors, JobConfig())
+    assert skipped == {TIED: "column offset ambiguous; a tied labelling gave no corners to test"}
+    assert rec.stats["tied_ids"] == {"settled": [], "left_out": [TIED]}
+    assert len(joined) == len(block_obs) and rec is not first  # stats added, block as it was
+    assert np.array_equal(rec.corners_trough_m, first.corners_trough_m, equal_nan=True)
