@@ -152,3 +152,16 @@ def test_an_image_the_flight_does_not_settle_stays_out_and_says_why(lawnmower):
     assert rec.stats["tied_ids"] == {"settled": [], "left_out": [TIED]}
     assert len(joined) == len(block_obs) and rec is not first  # stats added, block as it was
     assert np.array_equal(rec.corners_trough_m, first.corners_trough_m, equal_nan=True)
+
+
+def test_tied_ids_settings_come_from_the_job_file(tmp_path):
+    from recon.checks import InputError
+    from recon.job_config import load_job_config
+
+    path = tmp_path / "job.toml"
+    path.write_text("[reconstruction.tied_ids]\nmin_rival_ratio = 2.5\nenabled = false\n")
+    config = load_job_config(path)
+    assert config.tied_ids.min_rival_ratio == 2.5 and not config.tied_ids.enabled
+    path.write_text("[reconstruction.tied_ids]\nmin_rival = 2.5\n")
+    with pytest.raises(InputError, match="min_rival"):
+        load_job_config(path)
