@@ -7,8 +7,9 @@ skips it and gives its corners under each labelling. The flight's other images f
 corners in 3D. Under the right labelling an image's corners land on the points they are,
 within what those points' covariance and the image's noise allow; under a wrong one on
 another module's corners, which differ from them by the facets' own errors (millimetres).
-On et150-lawnmower's view 13, resected against the block of the other views: median
-residual 0.10 px (RMS 0.19) under the right labelling, 0.60 px (RMS 0.74) a module off.
+On et150-lawnmower's view 13, resected against the block of the views not tied: median
+residual 0.07 px (0.4 sigmas) under the right labelling, 0.63 px (3.6 sigmas) a module
+off; over its four tied views 0.07 to 0.13 px against 0.53 to 0.63.
 
 An image is settled only when one labelling fits within those sigmas and each other one
 clearly worse, every one tested on corners the block has; otherwise it stays out.
@@ -46,9 +47,9 @@ class TiedIdsConfig(FromTable):
     # block's corners and the image's noise allow (a labelling that fits a badly placed
     # part of the block is no answer) ...
     max_sigmas: float = 3.0
-    noise_floor_px: float = 0.02  # the image's noise per axis, at least (noise-free blocks)
     # ... and every other labelling's median residual at least this times its.
     min_rival_ratio: float = 2.0
+    noise_floor_px: float = 0.02  # the image's noise per axis, at least (noise-free blocks)
     huber_px: float = 1.0  # robust resection
 
     def __post_init__(self) -> None:
@@ -169,8 +170,8 @@ def settle(
     if not np.isfinite(medians).all():
         return TiedVerdict(
             None, medians, sigmas,
-            f"the flight's other images do not hold the corners of every labelling"
-            f" (median residuals {shown} px)",
+            f"the flight's other images do not place {config.min_corners} corners of every"
+            f" labelling to {config.max_corner_sigma_mm:g} mm (median residuals {shown} px)",
         )  # fmt: skip
     order = np.argsort(medians)
     best, second = medians[order[0]], medians[order[1]]

@@ -97,7 +97,7 @@ def test_labellings_the_block_does_not_hold_are_not_settled(lawnmower):
     verdict = settle(_block(scene, far), alternatives, TiedIdsConfig())
     assert verdict.chosen is None
     assert np.isnan(verdict.median_px[0]) and np.isfinite(verdict.median_px[1])
-    assert "do not hold" in verdict.message
+    assert "do not place" in verdict.message
 
 
 def test_tied_ids_settings_are_checked():
