@@ -332,8 +332,13 @@ def _from_prior(
         whole_edges, quick(config.corners),
     )  # fmt: skip
     if verdict.ambiguous and verdict.tied_offsets_m:
-        fines = (_fine(grey, camera, design, moved_along_y(fine[0], m), noise, config)
-                 for m in verdict.tied_offsets_m)  # fmt: skip
+        # The labelling already measured (no move) is taken as it is, as a verdict that
+        # keeps it would; the others are measured from the moved pose.
+        pose = fine[0]
+        fines = (
+            fine if m == 0.0 else _fine(grey, camera, design, moved_along_y(pose, m), noise, config)
+            for m in verdict.tied_offsets_m
+        )  # fmt: skip
         return _Tied(verdict.message, tuple(None if isinstance(f, str) else f for f in fines))
     if verdict.ambiguous:
         return verdict.message
