@@ -120,7 +120,7 @@ def run_flight(
         raise InputError(f"{images[0].parent}: the flight cannot be reconstructed: {exc}") from None
     tied = [d for d in detections if d.alternatives]
     if tied and config.tied_ids.enabled:
-        observations, reconstruction = _settle_tied(
+        observations, reconstruction, skipped = _settle_tied(
             tied, observations, reconstruction, skipped, camera, priors, config
         )
         write_atomic(out / "observations.csv", observations.to_csv())
@@ -149,9 +149,10 @@ def _settle_tied(
     camera: Camera,
     priors: dict[str, Rigid3],
     config: JobConfig,
-) -> tuple[Observations, Reconstruction]:
+) -> tuple[Observations, Reconstruction, dict[str, str]]:
     """Give the flight with the ambiguous images the block settles (recon.tied_ids),
-    adjusted again; ``skipped`` (image: reason) loses those and says why of the others.
+    adjusted again, and ``skipped`` (image: reason) without those and saying why of the
+    others.
 
     When the flight with them cannot be adjusted, it is given as it was without them."""
     settled, left_out, taken = [], [], []
@@ -178,10 +179,8 @@ def _settle_tied(
             joined, again = observations, reconstruction
             reasons = {**reasons, **{n: f"{skipped[n]}; settled, but {exc}" for n in settled}}
             left_out, settled = left_out + settled, []
-    skipped.clear()
-    skipped.update(reasons)
     stats = {**again.stats, "tied_ids": {"settled": settled, "left_out": left_out}}
-    return joined, replace(again, stats=stats)
+    return joined, replace(again, stats=stats), reasons
 
 
 def _write_colmap_model(folder: Path, reconstruction: Reconstruction) -> None:

@@ -121,7 +121,9 @@ def test_the_flight_takes_the_settled_labelling_and_adjusts_again(lawnmower):
         ImageResult(TIED, Observations.empty((TIED,)), skipped[TIED], alternatives=alternatives)
     ]
     priors = dict(zip(scene.image_names, scene.prior_cam_from_world, strict=True))
-    joined, rec = _settle_tied(tied, block_obs, first, skipped, scene.camera, priors, JobConfig())
+    joined, rec, skipped = _settle_tied(
+        tied, block_obs, first, skipped, scene.camera, priors, JobConfig()
+    )
     assert not skipped and rec.stats["tied_ids"] == {"settled": [TIED], "left_out": []}
     assert len(joined) == len(obs)
     index = joined.image_names.index(TIED)
@@ -147,7 +149,9 @@ def test_an_image_the_flight_does_not_settle_stays_out_and_says_why(lawnmower):
         ImageResult(TIED, Observations.empty((TIED,)), skipped[TIED], alternatives=alternatives)
     ]
     priors = dict(zip(scene.image_names, scene.prior_cam_from_world, strict=True))
-    joined, rec = _settle_tied(tied, block_obs, first, skipped, scene.camera, priors, JobConfig())
+    joined, rec, skipped = _settle_tied(
+        tied, block_obs, first, skipped, scene.camera, priors, JobConfig()
+    )
     assert skipped == {TIED: "column offset ambiguous; a tied labelling gave no corners to test"}
     assert rec.stats["tied_ids"] == {"settled": [], "left_out": [TIED]}
     assert len(joined) == len(block_obs) and rec is not first  # stats added, block as it was
