@@ -31,6 +31,7 @@ from recon.bundle_problem import (
     point_covariances,
 )
 from recon.camera import Camera
+from recon.reconstruction import sigma_mm
 from recon.tracks import Tracks
 from recon.transforms import Rigid3, stack_poses
 
@@ -142,7 +143,7 @@ class BundleResult:
         """Give each point's 3D standard deviation sqrt(trace(cov)) in mm, shape (P,)."""
         if self.point_covariance_m2 is None:
             return np.full(0 if self.points_world is None else len(self.points_world), np.nan)
-        return 1000.0 * np.sqrt(np.trace(self.point_covariance_m2, axis1=1, axis2=2))
+        return sigma_mm(self.point_covariance_m2)
 
 
 def _failure(message: str) -> BundleResult:

@@ -15,7 +15,7 @@ from recon.colmap_model import colmap_check
 from recon.design import TroughDesign
 from recon.frame_fit import FrameFit, fit_frame, transform_covariance
 from recon.gap_pairs import GapPairConfig, refine_gap_pairs
-from recon.reconstruction import Reconstruction
+from recon.reconstruction import Reconstruction, sigma_mm
 from recon.tracks import Tracks, tracks_from_observations
 from recon.transforms import Rigid3, Sim3
 from recon.triangulate import triangulate_tracks
@@ -231,7 +231,7 @@ def _corner_sigmas_mm(cov_m2: np.ndarray, limit_mm: float) -> dict:
     lawnmower end, kept: median 32 mm, 186 mm at most; the whole flight at 0.3 px of
     noise: median 1.8 mm, 4.4 mm at most).
     """
-    sigma = 1e3 * np.sqrt(np.trace(cov_m2, axis1=-2, axis2=-1)).reshape(-1)
+    sigma = sigma_mm(cov_m2).reshape(-1)
     sigma = sigma[np.isfinite(sigma)]
     if len(sigma) == 0:
         return {"median": None, "max": None, "beyond_limit": 0}

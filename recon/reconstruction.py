@@ -63,9 +63,15 @@ class Reconstruction:
 
     def corner_sigma_mm(self) -> np.ndarray:
         """Give each corner's 1-sigma 3D uncertainty sqrt(trace(cov)) in mm, shape (R, C, 4)."""
-        return 1e3 * np.sqrt(np.trace(self.corner_cov_trough_m2, axis1=-2, axis2=-1))
+        return sigma_mm(self.corner_cov_trough_m2)
 
     @property
     def n_corners_reconstructed(self) -> int:
         """Give the number of corners with a position."""
         return int(np.sum(np.all(np.isfinite(self.corners_trough_m), axis=-1)))
+
+
+def sigma_mm(cov_m2: np.ndarray) -> np.ndarray:
+    """Give the 1-sigma 3D uncertainty sqrt(trace(cov)) in mm of covariances (..., 3, 3) m²,
+    shape (...)."""
+    return 1e3 * np.sqrt(np.trace(cov_m2, axis1=-2, axis2=-1))
