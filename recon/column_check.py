@@ -211,13 +211,17 @@ def column_verdict(
     # labelling alike.
     support: dict[int, _Support] = {}
     offsets_m = {k: k * pitch for k in range(-config.shifts, config.shifts + 1)}
+
+    def count(k: int) -> None:
+        support[k] = _count(
+            image, camera, design, moved_along_y(pose, offsets_m[k]), noise, config,
+            predict_config, corner_config,
+        )  # fmt: skip
+
     todo = [-1, 0, 1]
     while todo:
         for k in todo:
-            support[k] = _count(
-                image, camera, design, moved_along_y(pose, offsets_m[k]), noise, config,
-                predict_config, corner_config,
-            )  # fmt: skip
+            count(k)
         top = max(support, key=lambda k: (support[k].score, -abs(k)))
         nxt = top + (1 if top > 0 else -1)
         todo = [nxt] if top != 0 and nxt not in support and abs(nxt) <= config.shifts else []
@@ -248,41 +252,54 @@ def column_verdict(
                     # module): that hypothesis stands.
                     continue
                 offsets_m[k] = offset
-                support[k] = _count(
-                    image, camera, design, moved_along_y(pose, offset), noise, config,
-                    predict_config, corner_config,
-                )  # fmt: skip
+                count(k)
+
+    def allowed(best: int) -> list[int]:
+        # Every whole-column offset the prior does not rule out against ``best``.
+        return [
+            k for k in range(1 - design.n_cols, design.n_cols)
+            if prior_off_m(k * pitch) - prior_off(best) < config.prior_sigmas
+        ]  # fmt: skip
+
+    while True:
+        top = max(support, key=lambda k: (support[k].score, -abs(k)))
+        # Which borderline edges a labelling shows is noise; the more edges go unseen,
+        # the more the score can move by chance.
+        unseen = support[top].edges - support[top].shown
+        margin = max(config.min_margin, config.noise_z * np.sqrt(unseen + 1.0))
+        # Of the offsets the image cannot tell from the best, the prior's nearest is
+        # taken; any other it does not rule out makes the image ambiguous.
+        scores = {k: s.score for k, s in support.items()}
+        tied = [k for k in scores if scores[k] > scores[top] - margin]
+        best = min(tied, key=lambda k: (prior_off(k), -support[k].score, abs(k)))
+        rivals = [
+            k for k in tied if k != best and prior_off(k) - prior_off(best) < config.prior_sigmas
+        ]  # fmt: skip
+        # On evenly spaced columns (one module) the column search stops a few columns
+        # out; an ambiguous image has every offset the prior allows scored, so that its
+        # tied labellings are all given (a flight settles them, recon.tied_ids).
+        missing = [k for k in allowed(best) if k not in support] if period <= 1 else []
+        if not (rivals and missing and support[best].explained >= config.min_count):
+            break
+        for k in missing:
+            offsets_m[k] = k * pitch
+            count(k)
     counts = {k: s.explained for k, s in support.items()}
     scores = {k: round(s.score, 1) for k, s in support.items()}
     log.debug(
         "column offsets (score, prior sigmas): %s",
         {k: (scores[k], round(prior_off(k), 1)) for k in sorted(scores)},
     )
-    top = max(support, key=lambda k: (support[k].score, -abs(k)))
-    # Which borderline edges a labelling shows is noise; the more edges go unseen, the
-    # more the score can move by chance.
-    unseen = support[top].edges - support[top].shown
-    margin = max(config.min_margin, config.noise_z * np.sqrt(unseen + 1.0))
-    # Of the offsets the image cannot tell from the best, the prior's nearest is taken;
-    # any other it does not rule out makes the image ambiguous.
-    tied = [k for k in scores if scores[k] > scores[top] - margin]
-    best = min(tied, key=lambda k: (prior_off(k), -support[k].score, abs(k)))
     if counts[best] < config.min_count:
         return ColumnVerdict(
             best, counts, True,
             f"grid not confirmed: no column offset explains more than {max(counts.values())}"
             " corners", scores, offsets_m[best],
         )  # fmt: skip
-    rivals = [k for k in tied if k != best and prior_off(k) - prior_off(best) < config.prior_sigmas]
     if rivals:
-        # The labellings are given for a flight to settle (recon.tied_ids) only if every
-        # one the prior allows was scored: on evenly spaced columns (no module gaps) the
-        # column search stops three columns out.
-        allowed = [
-            k for k in range(1 - design.n_cols, design.n_cols)
-            if prior_off_m(k * pitch) - prior_off(best) < config.prior_sigmas
-        ]  # fmt: skip
-        complete = period > 1 or all(k in support for k in allowed)
+        # The labellings are given for a flight to settle only if every one the prior
+        # allows was scored.
+        complete = period > 1 or all(k in support for k in allowed(best))
         tied_offsets = tuple(offsets_m[k] for k in [best, *sorted(rivals)]) if complete else ()
         return ColumnVerdict(
             best, counts, True,

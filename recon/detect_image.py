@@ -166,11 +166,12 @@ class ImageDetection:
 
 @dataclass(frozen=True)
 class _Tied:
-    """Labellings of one image that neither it nor its prior tells apart: the measuring
-    passes' result under each (the prior's nearest first), and why."""
+    """Labellings of one image that neither it nor its prior tells apart: the corners
+    under each (the prior's nearest first; an empty set where it did not measure), and
+    why."""
 
     message: str
-    fines: tuple[tuple[Rigid3, Prediction, CornerMeasurements] | None, ...]  # None: failed
+    alternatives: tuple[Observations, ...]
 
 
 def _fine(
@@ -332,14 +333,12 @@ def _from_prior(
         whole_edges, quick(config.corners),
     )  # fmt: skip
     if verdict.ambiguous and verdict.tied_offsets_m:
-        # The labelling already measured (no move) is taken as it is, as a verdict that
-        # keeps it would; the others are measured from the moved pose.
-        pose = fine[0]
-        fines = (
-            fine if m == 0.0 else _fine(grey, camera, design, moved_along_y(pose, m), noise, config)
-            for m in verdict.tied_offsets_m
+        return _Tied(
+            verdict.message,
+            _tied_alternatives(
+                grey, camera, design, fine, verdict.tied_offsets_m, noise, config, name
+            ),
         )  # fmt: skip
-        return _Tied(verdict.message, tuple(None if isinstance(f, str) else f for f in fines))
     if verdict.ambiguous:
         return verdict.message
     if verdict.offset_m != 0.0:
@@ -347,6 +346,36 @@ def _from_prior(
         moved = moved_along_y(fine[0], verdict.offset_m)
         fine = _fine(grey, camera, design, moved, noise, config)
     return fine
+
+
+def _tied_alternatives(
+    grey: GreyImage, camera: Camera, design: TroughDesign,
+    fine: tuple[Rigid3, Prediction, CornerMeasurements], offsets_m: tuple[float, ...],
+    noise: float, config: DetectConfig, name: str,
+) -> tuple[Observations, ...]:  # fmt: skip
+    """Give the corners under each tied labelling (the design moved by ``offsets_m`` (K,)
+    from ``fine``'s pose), an empty set where one does not measure.
+
+    The labelling already measured (no move) is taken as it is, as a verdict that keeps it
+    would; the others are measured from the moved pose. A flight settles an image only if
+    every labelling measured (recon.tied_ids), so once one fails the rest are not measured:
+    on et150-hard's flight, five of seven ambiguous images failed at their first
+    labelling, and measuring each of their up to eight labellings cost seconds.
+    """
+    empty = Observations.empty((name,))
+    pose = fine[0]
+    alternatives: list[Observations] = []
+    for offset_m in offsets_m:
+        moved = fine if offset_m == 0.0 else _fine(
+            grey, camera, design, moved_along_y(pose, offset_m), noise, config
+        )  # fmt: skip
+        result = None if isinstance(moved, str) else _finish(
+            grey, camera, design, moved, noise, config, name
+        )  # fmt: skip
+        if result is None or result.skipped:
+            break
+        alternatives.append(result.observations)
+    return tuple(alternatives) + (empty,) * (len(offsets_m) - len(alternatives))
 
 
 def _from_clicks(
@@ -415,14 +444,7 @@ def _detect(
     else:
         fine = _from_prior(grey, camera, design, prior, noise, config, name)
     if isinstance(fine, _Tied):
-        # A labelling that does not measure stays as an empty set: the flight then cannot
-        # rule it out, and leaves the image out.
-        found = (
-            None if f is None else _finish(grey, camera, design, f, noise, config, name, method)
-            for f in fine.fines
-        )  # fmt: skip
-        alternatives = tuple(empty if r is None or r.skipped else r.observations for r in found)
-        result = ImageDetection(empty, None, fine.message, alternatives=alternatives)
+        result = ImageDetection(empty, None, fine.message, alternatives=fine.alternatives)
     elif not isinstance(fine, str):
         result = _finish(grey, camera, design, fine, noise, config, name, method)
         result = replace(result, note=note, ids_by_convention=by_convention)

@@ -73,15 +73,13 @@ def test_column_check_undoes_a_whole_column_shift(tmp_path, columns):
     assert all(true_score > v for k, v in verdict.scores.items() if k != -columns)
 
 
-@pytest.fixture(scope="module")
-def collector_view(tmp_path_factory):
-    """Give a collector of five small modules 0.3 m apart, its view 0 (grey) and the
+def _collector_view(folder: Path, gap_m: float):
+    """Give a collector of five small modules ``gap_m`` apart, its view 0 (grey) and the
     layout's repeat: the view shows columns 5 to 9, neither end of the collector."""
-    folder = tmp_path_factory.mktemp("collector")
     design = folder / "collector.toml"
     design.write_text(
         (Path(__file__).parent.parent / "recon" / "designs" / "small.toml").read_text()
-        + "\n[module]\nlength = 1.84\ngap = 0.3\ncount = 5\n"
+        + f"\n[module]\nlength = 1.84\ngap = {gap_m}\ncount = 5\n"
     )
     data = {
         **SMALL_SCENE,
@@ -91,6 +89,19 @@ def collector_view(tmp_path_factory):
     scene = build_scene(scene_from_dict(data))
     grey = grey_from_bytes(render_image(scene, 0), "view 0")
     return scene, grey, module_period(scene.design)
+
+
+@pytest.fixture(scope="module")
+def collector_view(tmp_path_factory):
+    """Five small modules 0.3 m apart (module_period 3 columns)."""
+    return _collector_view(tmp_path_factory.mktemp("collector"), 0.3)
+
+
+@pytest.fixture(scope="module")
+def even_collector_view(tmp_path_factory):
+    """Five small modules 0.02 m apart, the facets' own gap: 15 evenly spaced columns, a
+    layout that repeats by every column (module_period 1)."""
+    return _collector_view(tmp_path_factory.mktemp("even_collector"), 0.02)
 
 
 def _module_verdict(collector_view, pose, prior_sigma_m):
@@ -134,6 +145,53 @@ def test_a_module_shift_the_prior_cannot_rule_out_drops_the_image(collector_view
     assert loose.ambiguous
     assert f"offsets [{-period}, {period}]" in loose.message
     assert len(loose.tied_offsets_m) == 3 and loose.tied_offsets_m[0] == 0.0
+
+
+def test_evenly_spaced_columns_the_prior_cannot_rule_out_give_every_tied_labelling(
+    even_collector_view,
+):
+    # Evenly spaced columns repeat by one column: the view of columns 5 to 9 fits any
+    # offset that keeps it on the collector (-5 to +5). The column search alone stops
+    # three columns out; every offset the prior (2 m, 3 sigmas: 9.7 columns) allows must
+    # be scored before the tied ones are given for a flight to settle.
+    scene, _, (period, period_m) = even_collector_view
+    assert scene.design.n_cols == 15 and period == 1
+    verdict = _module_verdict(even_collector_view, scene.cam_from_world[0], 2.0)
+    assert verdict.ambiguous, verdict.message
+    assert verdict.shift == 0 and verdict.tied_offsets_m[0] == 0.0
+    moves = np.round(np.array(verdict.tied_offsets_m) / period_m).astype(int)
+    assert sorted(moves.tolist()) == list(range(-5, 6))
+    # Offsets that put predicted columns off either end are scored and fall short.
+    assert {-6, 6} <= set(verdict.scores)
+    assert max(verdict.scores[-6], verdict.scores[6]) < verdict.scores[0] - 3.0
+    # A sharp prior (0.1 m) rules the rivals out.
+    sharp = _module_verdict(even_collector_view, scene.cam_from_world[0], 0.1)
+    assert not sharp.ambiguous and sharp.shift == 0, sharp.message
+
+
+def test_tied_labellings_stop_being_measured_once_one_fails(even_collector_view, monkeypatch):
+    # The flight settles an image only if every labelling measured: after one fails, the
+    # rest are given as empty sets without measuring them.
+    import recon.detect_image as detect_module
+
+    scene, grey, _ = even_collector_view
+    config = replace(config_for(scene), prior_sigma_m=2.0)
+    calls = {"fine": 0}
+    real_fine = detect_module._fine
+
+    def failing_second(*args, **kwargs):
+        calls["fine"] += 1
+        return "no trough found" if calls["fine"] == 2 else real_fine(*args, **kwargs)
+
+    monkeypatch.setattr(detect_module, "_fine", failing_second)
+    result = detect_image(
+        grey, "view 0", scene.camera, scene.design, scene.cam_from_world[0], config
+    )
+    # The first _fine is the measured labelling; the second (the first moved one) fails.
+    assert "ambiguous" in result.skipped
+    assert len(result.alternatives) == 11 and calls["fine"] == 2
+    assert len(result.alternatives[0]) > 0
+    assert all(len(a) == 0 for a in result.alternatives[1:])
 
 
 @pytest.mark.parametrize(
