@@ -126,8 +126,9 @@ class CornerMeasurements:
     shift_px : (N,) ndarray
         Distance from the prediction.
     edge_support : (N, 2) ndarray
-        Share of each edge's profiles that show it (contrast enough, on the fitted line):
-        evidence that the edge is there even where the corner is not measured.
+        Share of each edge's profiles that show it (contrast enough, on the fitted line, a
+        gap's as a line: detect.subpixel.EdgeOffsets.shaped): evidence that the edge
+        is there even where the corner is not measured.
     """
 
     uv_px: np.ndarray
@@ -203,6 +204,7 @@ def measure_edges(
     offset = np.zeros(len(gaps))
     contrast = np.zeros(len(gaps))
     valid = np.zeros(len(gaps), bool)
+    shaped = np.zeros(len(gaps), bool)
     reach = search_px + config.line_margin_px + 4.0
     lut = linear_lut(fit_config.gamma)
     if narrow.any():
@@ -210,6 +212,7 @@ def measure_edges(
         prof = _strip_mean(sample_profiles, image, centres[narrow], normals[narrow], s)
         res = measure_gap_lines(prof, s, gaps[narrow], search_px, config)
         offset[narrow], contrast[narrow], valid[narrow] = res.offset_px, res.contrast, res.valid
+        shaped[narrow] = res.shaped
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
             # A gap lit between its two facets' levels (a staircase: sunlit ground or the
@@ -246,6 +249,7 @@ def measure_edges(
         prof = _strip_mean(sample_profiles, image, centres[step], normals[step], s)
         res = measure_steps(prof, s, search_px, config)
         offset[step], contrast[step], valid[step] = res.offset_px, res.contrast, res.valid
+        shaped[step] = res.shaped
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
             g = gaps[step]
@@ -281,7 +285,10 @@ def measure_edges(
                     valid_step[tried[dropped]] = False
                     valid[step] = valid_step
             offset[step] = np.where(ok, edges, res.offset_px)
-    return EdgeOffsets(offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape))
+    return EdgeOffsets(
+        offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape),
+        shaped.reshape(shape),
+    )  # fmt: skip
 
 
 def _opposite_gradients(
@@ -393,7 +400,8 @@ def _fit_edges(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Fit ``offset = a + b t`` robustly per edge; shapes (E, K) in, (E,) out.
 
-    Returns a, b, RMS residual, inlier count and the standard error of a.
+    Returns a, b, RMS residual, inlier count, the standard error of a, and which samples
+    are inliers (E, K).
     """
     use = ok.copy()
     a = np.zeros(len(t))
@@ -421,7 +429,7 @@ def _fit_edges(
     sigma_a = np.maximum(rms, config.min_scale_px) * np.sqrt(
         1.0 / np.maximum(n, 1) + t_mean**2 / np.maximum(sxx, 1e-9)
     )
-    return a, b, rms, n, sigma_a
+    return a, b, rms, n, sigma_a, use
 
 
 def _nanmedian_rows(values: np.ndarray) -> np.ndarray:
@@ -468,11 +476,14 @@ def refine_corners(
     ok = meas.valid & contrast_ok
     # A strip's profile measures the edge at the strip's middle.
     t = query.edge_t_px.reshape(2 * n, k) + strip_offsets_px(config.profile).mean()
-    a, b, rms, n_in, sigma_a = _fit_edges(
+    a, b, rms, n_in, sigma_a, inlier = _fit_edges(
         t, meas.offset_px.reshape(2 * n, k), ok.reshape(2 * n, k), config
     )
     a, b, rms, n_in, sigma_a = (x.reshape(n, 2) for x in (a, b, rms, n_in, sigma_a))
     share = n_in / k
+    # The edge as the ids see it: only where it shows with its kind's shape (a rim's
+    # step is no gap, a gap's line no step).
+    shown = (inlier & meas.shaped.reshape(2 * n, k)).sum(axis=1).reshape(n, 2) / k
     edge_ok = (n_in >= config.min_inliers) & (share >= config.min_inlier_share)
 
     normal = query.edge_normal[:, :, 0, :]  # (N, 2, 2) at the sample nearest the corner
@@ -504,5 +515,5 @@ def refine_corners(
         inlier_share=share.min(axis=1),
         contrast_sigma=med_contrast / max(noise_sigma, 1e-9),
         shift_px=np.linalg.norm(uv - query.uv_px, axis=1),
-        edge_support=share,
+        edge_support=shown,
     )

@@ -28,6 +28,10 @@ class ProfileConfig:
     step_px: float = 0.25  # sample spacing along a profile (bilinear interpolation)
     narrow_gap_max_px: float = 7.0  # wider gaps are read as two steps
     line_margin_px: float = 2.5  # deficit window beyond the gap's half width (blur reach)
+    # A profile has its edge's shape when a gap's centre is beyond both its sides' levels,
+    # or a step's sides differ, by this share of its contrast (EdgeOffsets.shaped).
+    shape_share: float = 0.5
+    step_side_px: float = 6.0  # ... a step's sides read this far from its steepest point
     step_window_px: float = 2.0  # half window of the gradient centroid
     # Each profile is the mean of parallel ones spread this far along the edge (away from
     # the corner): noise falls as the root of their number, and a straight edge's offset
@@ -47,11 +51,19 @@ class EdgeOffsets:
     contrast : ndarray
         Grey-level depth of the gap line, or height of the step.
     valid : bool ndarray
+    shaped : bool ndarray
+        The profile has its edge's shape: a gap's dips below (or rises above) both its
+        sides at its centre, a step's two sides differ, each by a share of its contrast
+        (``ProfileConfig.shape_share``): a line is no step, and a step no line. Evidence
+        for the ids, not for the place (recon.column_check): a grid labelled a column
+        off predicts a gap where the module's rim is and a rim where a gap is, and each
+        passes for the other's one edge.
     """
 
     offset_px: np.ndarray
     contrast: np.ndarray
     valid: np.ndarray
+    shaped: np.ndarray
 
 
 def sample_profiles(
@@ -191,7 +203,15 @@ def measure_gap_lines(
     valid = (
         np.isfinite(contrast) & (area > 0) & (np.abs(centre - centre_pred) <= search_px) & ~missing
     )
-    return EdgeOffsets(centre - gap_px / 2.0, np.nan_to_num(contrast), valid)
+    # A line shows at its centre beyond the nearer of its two sides' levels; a step's
+    # deficit centroid lies on its slope, between them.
+    at_centre = np.clip(np.searchsorted(s_px, centre), 0, len(s_px) - 1)
+    level = smooth[np.arange(m), at_centre]
+    depth = np.where(
+        dark > 0, np.fmin(ref_l, ref_r) - level, level - np.fmax(ref_l, ref_r)
+    )  # fmt: skip
+    shaped = depth >= config.shape_share * contrast
+    return EdgeOffsets(centre - gap_px / 2.0, np.nan_to_num(contrast), valid, shaped)
 
 
 def measure_steps(
@@ -227,7 +247,12 @@ def measure_steps(
     del n_side
     contrast = np.abs(smooth[idx, lo] - smooth[idx, hi])
     valid = (total > 0) & (np.abs(centre) <= search_px) & ~np.isnan(profiles).any(axis=1)
-    return EdgeOffsets(centre, contrast, valid)
+    # A step's sides differ beyond the blur; a line's flank has the same level both ways.
+    reach = round(config.step_side_px / step)
+    far_lo = smooth[idx, np.clip(peak - reach, 0, len(s_px) - 1)]
+    far_hi = smooth[idx, np.clip(peak + reach, 0, len(s_px) - 1)]
+    shaped = np.abs(far_lo - far_hi) >= config.shape_share * contrast
+    return EdgeOffsets(centre, contrast, valid, shaped)
 
 
 def _take_rows(values: np.ndarray, index: np.ndarray) -> np.ndarray:

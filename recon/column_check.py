@@ -7,9 +7,18 @@ ground and leaves a real column unlabelled), the wide gaps between modules (0.31
 ET-150 against 0.01 m between facets: a shifted grid predicts them a column off) and the
 edge of the picture cuts neither. Each offset is scored by how much of its predicted
 facet edges the image shows where it puts them (the share of each edge's profiles with
-the contrast of a real edge), less how much it does not; an offset nearly as good as the
-best one means the image alone cannot fix the ids, and the prior decides only if it is
-far sharper than a column.
+the contrast of a real edge and the shape of its kind), less how much it does not; an
+offset nearly as good as the best one means the image alone cannot fix the ids, and the
+prior decides only if it is far sharper than a column.
+
+The shape matters at the module's rim. A grid a column off puts a facet gap where the
+rim is and the rim where a gap is, and the rim's step reads as one edge of a gap (a
+gap's flank as a step): et150-hard's true labellings led those a column off by 6 to 17
+edges at the true pose (views 4, 6, 11, 15 of its flight), 24 to 40 once a gap must
+show as a line and a rim as a step (detect.subpixel.EdgeOffsets.shaped). Over the four
+presets' 52 views the true labelling's median lead over the best other grew from 2.9 to
+5.3 margins (small-fast), 9.4 to 13.4 (et150-orbit), 4.0 to 7.6 (et150-lawnmower) and
+1.3 to 2.1 (et150-hard, views whose pose is right).
 
 Edges, not corners: a corner needs both its edges well measured and their crossing
 within a pixel, and on a blurred, noisy, cloud-lit image (et150-hard) only a third of

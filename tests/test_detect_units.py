@@ -24,7 +24,13 @@ from detect.edge_fit import (
 )
 from detect.preprocess import _structure_tensor_at, median_u8
 from detect.quadrants import contour_corners
-from detect.subpixel import row_median, sample_profiles
+from detect.subpixel import (
+    ProfileConfig,
+    measure_gap_lines,
+    measure_steps,
+    row_median,
+    sample_profiles,
+)
 from recon.camera import Camera
 from recon.coarse_pose import _box_count
 from recon.detect_image import _put
@@ -43,6 +49,37 @@ def _gap_profiles(
     linear = 0.6 * (1 - step(edge)) + 0.1 * (step(edge) - step(edge + width))
     linear += 0.45 * step(edge + width)
     return np.round(255 * linear ** (1 / gamma)) / 255
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.02])
+def test_a_line_is_no_step_and_a_step_no_line(noise):
+    # The column test's evidence (recon.column_check): a grid a column off predicts a gap
+    # on the module's rim and a rim on a gap; each must not pass for the other.
+    rng = np.random.default_rng(1)
+    s = np.arange(-12.0, 14.0, 0.25)
+    edge = rng.uniform(-1.5, 1.5, 40)
+    sigma = 1.6  # blur (px) wider than the gap, as et150-hard's
+    config = ProfileConfig()
+
+    def blurred_step(at: np.ndarray) -> np.ndarray:
+        return 0.5 * (1 + erf((s[None, :] - at[:, None]) / (np.sqrt(2) * sigma)))
+
+    gap = 2.0
+    line = 200 - 150 * (blurred_step(edge) - blurred_step(edge + gap))  # dark line
+    bright = 60 + 120 * (blurred_step(edge) - blurred_step(edge + gap))  # lit ground
+    step = 200 - 120 * blurred_step(edge)  # mirror, then ground
+    stair = 200 - 60 * blurred_step(edge) - 60 * blurred_step(edge + gap)  # no line
+    noisy = [p + rng.normal(0.0, noise * 255, p.shape) for p in (line, bright, step, stair)]
+    line, bright, step, stair = noisy
+    widths = np.full(len(edge), gap)
+    assert measure_gap_lines(line, s, widths, 4.0, config).shaped.mean() > 0.95
+    assert measure_gap_lines(bright, s, widths, 4.0, config).shaped.mean() > 0.95
+    assert measure_gap_lines(step, s, widths, 4.0, config).shaped.mean() < 0.05
+    assert measure_gap_lines(stair, s, widths, 4.0, config).shaped.mean() < 0.05
+    assert measure_steps(step, s, 4.0, config).shaped.mean() > 0.95
+    assert measure_steps(line, s, 4.0, config).shaped.mean() < 0.05
+    # The shape is a word on the ids only: the edges are found as before.
+    assert measure_gap_lines(step, s, widths, 4.0, config).valid.mean() > 0.95
 
 
 def test_gap_model_finds_both_edges_in_linear_light():
