@@ -56,7 +56,7 @@ log = logging.getLogger(__name__)
 class ColumnConfig:
     """Column-offset test settings."""
 
-    shifts: int = 3  # farthest offset tried on either side of the fitted one
+    shifts: int = 3  # offsets scored on either side of the fitted one, at least
     search_px: tuple[float, ...] = (3.0,)  # measuring passes for each hypothesis
     huber_px: float = 0.7  # PnP refit of each hypothesis
     agree_px: float = 1.0  # a corner counts for a hypothesis if measured this near it
@@ -114,6 +114,15 @@ def moved_along_y(pose: Rigid3, offset_m: float) -> Rigid3:
     """Give ``pose`` with the design moved by ``offset_m`` along its y axis (the camera's
     centre moves by ``-offset_m``)."""
     return pose * Rigid3(np.eye(3), np.array([0.0, offset_m, 0.0]))
+
+
+def column_move_m(k: int, pitch_m: float, period: int, period_m: float) -> float:
+    """Give the move (m) along y that relabels the grid by ``k`` columns: whole modules by
+    the module's move (``module_period``), the columns left over by the pitch."""
+    if period <= 1:
+        return k * pitch_m
+    modules, columns = divmod(abs(k), period)
+    return float(np.sign(k)) * (modules * period_m + columns * pitch_m)
 
 
 def module_period(design: TroughDesign) -> tuple[int, float]:
@@ -213,13 +222,17 @@ def column_verdict(
     pitch = column_pitch_m(design)
     if pitch == 0.0:
         return ColumnVerdict(0, {0: -1}, False, "one column")
-    # Support falls off on either side of the right offset: test one column either way,
-    # and go farther only while the best sits at the edge of what was tested. A labelling
-    # a column off predicts a column on the ground beyond the module's end (or across a
-    # module gap) whose edges the image does not show; hidden edges count against every
-    # labelling alike.
+    # Every offset within ``shifts`` columns is scored, and farther ones while the best sits
+    # at the edge of what was tested. A labelling a column off predicts a column on the
+    # ground beyond the module's end (or across a module gap) whose edges the image does
+    # not show; hidden edges count against every labelling alike. Support need not fall
+    # off steadily on either side of the best: et150-lawnmower's view 13, fitted five
+    # columns off across a module gap, scored 56 as fitted, 54 and 48 one column either
+    # way and 101 two columns off, which a search stopping at the first fall never reached.
     support: dict[int, _Support] = {}
-    offsets_m = {k: k * pitch for k in range(-config.shifts, config.shifts + 1)}
+    period, period_m = module_period(design)
+    columns = range(1 - design.n_cols, design.n_cols)
+    offsets_m = {k: column_move_m(k, pitch, period, period_m) for k in columns}
 
     def count(k: int) -> None:
         support[k] = _count(
@@ -227,13 +240,13 @@ def column_verdict(
             predict_config, corner_config,
         )  # fmt: skip
 
-    todo = [-1, 0, 1]
+    todo = [k for k in range(-config.shifts, config.shifts + 1) if k in offsets_m]
     while todo:
         for k in todo:
             count(k)
         top = max(support, key=lambda k: (support[k].score, -abs(k)))
         nxt = top + (1 if top > 0 else -1)
-        todo = [nxt] if top != 0 and nxt not in support and abs(nxt) <= config.shifts else []
+        todo = [nxt] if top != 0 and nxt in offsets_m and nxt not in support else []
     centre_y = pose.centre()[1]
     prior_y = prior.centre()[1]
 
@@ -248,7 +261,6 @@ def column_verdict(
     # scored too (by the module's exact move), unless the prior rules them out against
     # the best one so far.
     top = max(support, key=lambda k: (support[k].score, -abs(k)))
-    period, period_m = module_period(design)
     if period > 1:
         for sign in (-1, 1):
             for m in range(1, design.n_cols // period):  # moves that keep a module in
@@ -291,7 +303,6 @@ def column_verdict(
         if not (rivals and missing and support[best].explained >= config.min_count):
             break
         for k in missing:
-            offsets_m[k] = k * pitch
             count(k)
     counts = {k: s.explained for k, s in support.items()}
     scores = {k: round(s.score, 1) for k, s in support.items()}

@@ -20,6 +20,7 @@ from recon.column_check import (
 )
 from recon.detect_image import detect_image
 from recon.measure_pass import measure_pass
+from recon.transforms import Rigid3
 from scenes.config import scene_from_dict
 from scenes.scene import build_scene, corner_truth, render_image, write_scene
 
@@ -140,11 +141,38 @@ def test_a_module_shift_the_prior_cannot_rule_out_drops_the_image(collector_view
     scene, _, (period, _) = collector_view
     sharp = _module_verdict(collector_view, scene.cam_from_world[0], 0.5)
     assert not sharp.ambiguous and sharp.shift == 0
-    assert period not in sharp.scores  # 2.14 m is 4.3 sigmas off: not even tried
+    # The image cannot tell the grid a module off (scored: within the column search's
+    # three columns) from the true one; the prior (2.14 m is 4.3 sigmas off) can.
+    assert abs(sharp.scores[-period] - sharp.scores[0]) < 3.0
     loose = _module_verdict(collector_view, scene.cam_from_world[0], 2.0)
     assert loose.ambiguous
     assert f"offsets [{-period}, {period}]" in loose.message
     assert len(loose.tied_offsets_m) == 3 and loose.tied_offsets_m[0] == 0.0
+
+
+def test_the_column_search_does_not_stop_at_the_first_fall(monkeypatch):
+    # Support need not fall off steadily about the best offset (et150-lawnmower's view 13,
+    # fitted five columns off across a module gap: 56 as fitted, 54 and 48 one column
+    # either way, 101 two columns off). Scores made up by offset, standing in for the
+    # image's evidence.
+    import recon.column_check as column_module
+    from recon.column_check import _Support
+    from recon.design import load_design
+
+    design = load_design("et150")
+    pitch = column_pitch_m(design)
+    pose = Rigid3(np.eye(3), np.array([0.0, 0.0, 10.0]))
+    made_up = {-3: 40.0, -2: 101.0, -1: 54.0, 0: 56.0, 1: 48.0, 2: 30.0, 3: 6.0}
+
+    def fake_count(image, camera, design, moved, *args):
+        k = round((pose.centre()[1] - moved.centre()[1]) / pitch)  # moved by k columns
+        score = made_up.get(k, -100.0)
+        return _Support(60, 100, (score + 200.0) / 2.0, 200)  # score = 2 shown - edges
+
+    monkeypatch.setattr(column_module, "_count", fake_count)
+    verdict = column_verdict(None, None, design, pose, pose, 0.3, 1.0)
+    assert verdict.shift == -2 and not verdict.ambiguous, verdict.message
+    assert set(made_up) <= set(verdict.scores)
 
 
 def test_evenly_spaced_columns_the_prior_cannot_rule_out_give_every_tied_labelling(
