@@ -140,6 +140,17 @@ def render_image(scene: Scene, index: int) -> bytes:
     return data
 
 
+WRONG_ID_PX = 3.0  # a reported corner this far from its own id's truth has a wrong id
+
+
+def is_wrong_id(uv_px: np.ndarray, true_u: float | None, true_v: float | None) -> bool:
+    """Tell whether a corner reported at ``uv_px`` (2,) has a wrong id: its id's true
+    pixel is out of view (``true_u`` None) or more than WRONG_ID_PX from it."""
+    if true_u is None or true_v is None:
+        return True
+    return float(np.hypot(uv_px[0] - true_u, uv_px[1] - true_v)) > WRONG_ID_PX
+
+
 def corner_truth(scene: Scene, index: int) -> list[dict]:
     """Give, for view ``index``, every corner's true pixel and why it may not be seen."""
     facets = scene.facets

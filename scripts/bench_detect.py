@@ -31,7 +31,7 @@ from recon.cross_check import cross_check
 from recon.detect_image import detect_image
 from recon.predict import predict
 from scenes.config import load_scene, preset_names
-from scenes.scene import build_scene, corner_truth, render_image
+from scenes.scene import build_scene, corner_truth, is_wrong_id, render_image
 
 log = logging.getLogger(__name__)
 
@@ -92,15 +92,11 @@ def _bench_preset(name: str) -> dict:
         obs = result.observations
         for j in range(len(obs)):
             d = truth[(int(obs.row[j]), int(obs.col[j]), int(obs.corner[j]))]
-            if d["u"] is None:
-                wrong += 1
-                continue
-            e = float(np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"]))
-            if e > 3.0:
+            if is_wrong_id(obs.uv_px[j], d["u"], d["v"]):
                 wrong += 1
             elif d["visible"]:
                 found += 1
-                errs.append(e)
+                errs.append(float(np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"])))
                 reproj = scene.camera.project_world(
                     design_corners[obs.row[j], obs.col[j], obs.corner[j]][None],
                     result.cam_from_world,

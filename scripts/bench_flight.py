@@ -14,7 +14,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 from bench_job import rendered
 
 from recon.analysis.score import score_against_truth
@@ -24,6 +23,7 @@ from recon.design import load_design
 from recon.files import list_images
 from recon.flight import run_flight
 from recon.job import Parallel
+from scenes.scene import is_wrong_id
 
 SCENE = "et150-lawnmower"
 
@@ -60,8 +60,7 @@ def run() -> dict:
             obs.image_names[obs.image_index[j]],
             *map(int, (obs.row[j], obs.col[j], obs.corner[j])),
         )
-        u, v = true_px.get(key, (None, None))
-        wrong += u is None or float(np.hypot(obs.uv_px[j, 0] - u, obs.uv_px[j, 1] - v)) > 3.0
+        wrong += is_wrong_id(obs.uv_px[j], *true_px.get(key, (None, None)))
     tied = rec.stats.get("tied_ids", {"settled": [], "left_out": []})
     return {
         "flight_scene": SCENE,

@@ -8,7 +8,7 @@ import numpy as np
 
 from recon.detect_image import DetectConfig
 from scenes.config import scene_from_dict
-from scenes.scene import Scene, build_scene, corner_truth
+from scenes.scene import Scene, build_scene, corner_truth, is_wrong_id
 
 # The 2 x 3 test trough seen from 2.6-2.9 m by a 1600 x 1200 camera: flat shading, no
 # receiver, no noise unless a test adds conditions.
@@ -69,11 +69,10 @@ def score(scene: Scene, index: int, observations) -> dict:
     for j in range(len(observations)):
         key = (int(observations.row[j]), int(observations.col[j]), int(observations.corner[j]))
         d = truth[key]
+        wrong += is_wrong_id(observations.uv_px[j], d["u"], d["v"])
         if d["u"] is None:
-            wrong += 1
             continue
         e = float(np.hypot(observations.uv_px[j, 0] - d["u"], observations.uv_px[j, 1] - d["v"]))
-        wrong += e > 3.0
         (errs if d["visible"] else hidden).append(e)
         if d["visible"]:
             confs.append(float(observations.confidence[j]))

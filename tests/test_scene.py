@@ -16,7 +16,7 @@ from recon.design import load_design
 from recon.transforms import Rigid3
 from scenes.config import ErrorsConfig, FacetError, load_scene, preset_names, scene_from_dict
 from scenes.facets import make_true_facets
-from scenes.scene import build_scene, corner_truth
+from scenes.scene import build_scene, corner_truth, is_wrong_id
 
 
 def test_presets_exist_and_load():
@@ -174,3 +174,10 @@ def test_resumed_render_keeps_written_images(tmp_path):
     again = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "images").iterdir()}
     assert set(again) == set(first)
     assert [n for n in again if again[n] != first[n]] == ["IMG_0002.png"]
+
+
+def test_a_wrong_id_is_out_of_view_or_beyond_three_pixels():
+    uv = np.array([100.0, 200.0])
+    assert is_wrong_id(uv, None, None)
+    assert not is_wrong_id(uv, 102.9, 200.0)
+    assert is_wrong_id(uv, 100.0, 203.1)
