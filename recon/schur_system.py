@@ -384,6 +384,15 @@ def _dense_symmetric(layout: SchurLayout, red: _Reduced) -> np.ndarray:
     return _symmetric(big)
 
 
+def reduced_camera_matrix(
+    layout: SchurLayout, nrm: NormalEquations, v_inv: np.ndarray
+) -> np.ndarray:
+    """Give the undamped reduced camera system K (n, n), points eliminated through their
+    blocks' inverses ``v_inv`` (Q, 3, 3), dense and symmetric, in the layout's slot order
+    (recon.weak_links reads its curvature)."""
+    return _dense_symmetric(layout, _reduced(layout, nrm, np.linalg.cholesky(v_inv), 0.0, True))
+
+
 def _solve_reduced(layout: SchurLayout, red: _Reduced, rhs: np.ndarray) -> np.ndarray:
     """Give the solution of K y = rhs; K's camera part must be positive definite.
 

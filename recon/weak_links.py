@@ -36,7 +36,7 @@ from detect.settings import FromTable
 from recon import schur_lm
 from recon.bundle import BundleConfig, BundleResult
 from recon.bundle_problem import build_problem, left_jacobian
-from recon.schur_system import _dense_symmetric, _reduced, normal_equations
+from recon.schur_system import normal_equations, reduced_camera_matrix
 from recon.tracks import Tracks
 
 log = logging.getLogger(__name__)
@@ -367,7 +367,7 @@ def _camera_information(problem) -> _Information:
     b_pt = problem.gauge_basis.reshape(len(problem.point_ids), 3, 7)
     nrm = normal_equations(layout, jac, res, b_pt, np.zeros(7))
     v_inv = np.linalg.inv(nrm.v)
-    full = _dense_symmetric(layout, _reduced(layout, nrm, np.linalg.cholesky(v_inv), 0.0, True))
+    full = reduced_camera_matrix(layout, nrm, v_inv)
     c, n_i = problem.n_cams, len(problem.intrinsics)
     n6 = 6 * c
     order = (6 * layout.rank[:, None] + np.arange(6)).reshape(-1)  # slot -> row of K
