@@ -164,6 +164,10 @@ def _behind_receiver(
     return along & (dist < design.receiver_diameter_m / 2.0 + margin_m)
 
 
+# The corner, the far end of each edge, then its half, quarter, ... (predict's lengths).
+_LENGTH_FRACTIONS = np.array([0.0, 1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125])
+
+
 def predict(
     camera: Camera,
     design: TroughDesign,
@@ -178,22 +182,26 @@ def predict(
     is sampled as far as it stays in (``border_edge_min_px``).
     """
     k = config.samples_per_edge
-    # A first pass with coarse fractions gives each edge's length in pixels.
-    base = np.linspace(0.0, 1.0, 2)
-    ids, corners, pts, _, _ = corner_edges_world(design, base)
-    pts_cam = cam_from_world.apply(pts.reshape(-1, 3))
+    # A first pass with coarse fractions gives each edge's length in pixels: from its far
+    # end, or where that is out of the field of view, from the farthest of its halves,
+    # quarters, ... that is in (the edge's pixels near the corner are what is measured;
+    # requiring the far end lost corners of facets running out of the picture).
+    ids, corners, pts, _, _ = corner_edges_world(design, _LENGTH_FRACTIONS)
+    n_all, n_frac = len(ids), len(_LENGTH_FRACTIONS)
+    pts_cam = cam_from_world.apply(pts.reshape(-1, 3)).reshape(n_all, 2, n_frac, 3)
     centre = cam_from_world.centre()
-    ok = camera.in_field_of_view(pts_cam).reshape(-1, 2, 2).all(axis=(1, 2))
+    fov = camera.in_field_of_view(pts_cam.reshape(-1, 3)).reshape(n_all, 2, n_frac)
+    ok = fov[:, :, 0].all(axis=1) & fov[:, :, 1:].any(axis=2).all(axis=1)
     ok &= _facing(design, corners, centre)
     if not ok.any():
         return _empty(k)
     sel = np.flatnonzero(ok)
-    uv_ends = np.full((len(pts_cam), 2), np.nan)
-    fov = camera.in_field_of_view(pts_cam)
-    uv_ends[fov] = camera.project(pts_cam[fov])
-    uv_ends = uv_ends.reshape(-1, 2, 2, 2)[sel]
-    length_px = np.linalg.norm(uv_ends[:, :, 1] - uv_ends[:, :, 0], axis=-1)  # (n, 2)
-    depth = pts_cam.reshape(-1, 2, 2, 3)[sel, 0, 0, 2]
+    far = 1 + np.argmax(fov[sel, :, 1:], axis=2)  # (n, 2) the farthest fraction in view
+    near_cam = pts_cam[sel, :, 0].reshape(-1, 3)
+    far_cam = np.take_along_axis(pts_cam[sel], far[..., None, None], axis=2).reshape(-1, 3)
+    chord = np.linalg.norm(camera.project(far_cam) - camera.project(near_cam), axis=1)
+    length_px = chord.reshape(-1, 2) / _LENGTH_FRACTIONS[far]  # (n, 2)
+    depth = pts_cam[sel, 0, 0, 2]
     px_per_m = camera.fx / depth
     # The gap crossing an edge at the corner lies beyond the corner, outside the facet, so
     # the first profile needs only to clear its blur. (Starting beyond the gap's width

@@ -27,7 +27,9 @@ from detect.quadrants import contour_corners
 from detect.subpixel import row_median, sample_profiles
 from recon.camera import Camera
 from recon.coarse_pose import _box_count
+from recon.design import load_design
 from recon.detect_image import _put
+from recon.predict import corner_edges_world, predict
 from recon.robust_pnp import robust_pnp
 from recon.transforms import Rigid3, look_at
 
@@ -378,3 +380,21 @@ def test_a_lit_band_beyond_the_outer_edge_is_left_out_of_its_fit():
     outside = clean.copy()
     outside[0, s > 2.0] = np.nan
     assert _clear_reach_px(outside, s, np.array([0.0]), np.array([4.0]))[0] == 4.0
+
+
+def test_a_corner_whose_facet_runs_out_of_the_field_of_view_is_predicted():
+    # Looking down beside the small trough: facet (1, 0)'s edge across the aperture runs
+    # out of the 1600 x 1200 picture and its far end beyond the field of view, while its
+    # corner (1, 0, 0) lies 129 px inside the border with 60 px of each edge in.
+    design = load_design("small")
+    camera = Camera(1600, 1200, 1250.0, 1250.0, 800.0, 600.0, -0.04, 0.01)
+    pose = look_at(np.array([-1.5, 0.0, 2.8]), np.array([-1.5, 0.0, 0.0]), np.array([0, 1.0, 0]))
+    _, _, ends, _, _ = corner_edges_world(design, np.array([0.0, 1.0]))
+    index = design.corner_index(1, 0, 0)
+    assert not camera.in_field_of_view(pose.apply(ends[index, 1, 1][None]))[0]
+    pred = predict(camera, design, pose)
+    row = [tuple(i) for i in pred.ids.tolist()].index((1, 0, 0))
+    uv = camera.project_world(design.corners_m().reshape(-1, 3)[index][None], pose)[0]
+    np.testing.assert_allclose(pred.query.uv_px[row], uv, atol=1e-9)
+    t = pred.query.edge_t_px[row]
+    assert (t[:, 0] < 4.0).all() and (t[:, -1] > 40.0).all() and (t <= 61.0).all()
