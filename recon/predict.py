@@ -28,6 +28,13 @@ class PredictConfig:
     # An edge running out of the picture is sampled as far as it stays in, and its corner
     # kept if this much (px) of each edge is left; 0: the whole edge must be in.
     border_edge_min_px: float = 15.0
+    # Where that leaves less, an edge running into the border (its profiles parallel to
+    # it) is sampled on as far as its samples stay this far (px) from the border, with
+    # their profiles border_px either side of the edge in the picture, and its corner kept
+    # if this much of the edge is left: the strips run 4 px on from the last sample. Such
+    # corners 19-20 px from the border of lawnmower's views measure 0.02-0.17 px off.
+    border_along_px: float = 6.0
+    border_along_min_px: float = 5.0
     receiver_margin_px: float = 4.0  # corners this near the receiver's outline are hidden
 
 
@@ -179,7 +186,8 @@ def predict(
     Corners out of the field of view (tested before projecting: the lens model folds far
     points back into the image), within ``border_px`` of the image's border, on facets
     seen from behind, or behind the receiver tube are left out; an edge the border cuts
-    is sampled as far as it stays in (``border_edge_min_px``).
+    is sampled as far as it stays in (``border_edge_min_px``), or where that leaves too
+    little, as far as it stays in read along the border (``border_along_px``).
     """
     k = config.samples_per_edge
     # A first pass with coarse fractions gives each edge's length in pixels: from its far
@@ -219,9 +227,17 @@ def predict(
         # An edge running out of the picture is sampled only as far as it stays in: the
         # corners of a facet cut by the image border are measured from what is left.
         cut = inside[..., 0] & ~inside.all(axis=-1)  # (n, 2)
-        last = np.argmin(inside, axis=-1) - 1  # last sample in before the first out
-        t1_cut = t0 + (t1 - t0) * np.maximum(last, 0) / (k - 1)
+        t1_cut, _ = _last_in(inside, t0, t1)
         usable = ~cut | (t1_cut - t0 >= config.border_edge_min_px)
+        short = cut & ~usable
+        rows = np.flatnonzero(short.any(axis=1))
+        if len(rows) and config.border_along_px < border:
+            t1_along = _along_border(
+                camera, design, cam_from_world, sel[rows], edges.subset(rows), short[rows],
+                t0[rows], t1[rows], length_px[rows], border, config.border_along_px,
+            )  # fmt: skip
+            t1_cut[rows] = np.where(short[rows], t1_along, t1_cut[rows])
+            usable[rows] |= short[rows] & (t1_along - t0[rows] >= config.border_along_min_px)
         t1 = np.where(cut, t1_cut, t1)
         again = np.flatnonzero(cut.any(axis=1) & usable.all(axis=1))
         if len(again):
@@ -231,7 +247,7 @@ def predict(
             )
             cut_edges = _edge_samples(camera, design, cam_from_world, sel[again], frac_cut)
             edges = edges.with_rows(again, cut_edges)
-            inside[again] = cut_edges.inside(camera, border)
+            inside[again] = cut_edges.inside(camera, border, config.border_along_px)
     uv, normal, t_px, gap_k = edges.uv, edges.normal, edges.t_px, edges.gap_px
     keep = edges.visible & camera.in_image(np.nan_to_num(edges.uv_corner, nan=-1e9), border)
     keep &= inside.all(axis=(1, 2))
@@ -252,10 +268,22 @@ class _EdgeSamples:
     gap_px: np.ndarray  # (n, 2, k) gap width beyond the edge; 0 where no facet is beyond
     visible: np.ndarray  # (n,) every point in the field of view
 
-    def inside(self, camera: Camera, border_px: float) -> np.ndarray:
-        """Tell which edge samples (n, 2, k) lie ``border_px`` inside the image."""
+    def inside(self, camera: Camera, border_px: float, along_px: float | None = None) -> np.ndarray:
+        """Tell which edge samples (n, 2, k) lie ``border_px`` inside the image; with
+        ``along_px``, which lie that far inside with the points ``border_px`` either side
+        of them along the edge's normal in the image (an edge running into the border)."""
         flat = np.nan_to_num(self.uv.reshape(-1, 2), nan=-1e9)
-        return camera.in_image(flat, border_px).reshape(self.uv.shape[:3])
+        if along_px is None:
+            return camera.in_image(flat, border_px).reshape(self.uv.shape[:3])
+        normal = np.nan_to_num(self.normal.reshape(-1, 2))
+        out = camera.in_image(flat, min(along_px, border_px))
+        for side in (-1.0, 1.0):
+            out &= camera.in_image(flat + side * border_px * normal)
+        return out.reshape(self.uv.shape[:3])
+
+    def subset(self, rows: np.ndarray) -> _EdgeSamples:
+        """Give the corners ``rows`` alone."""
+        return _EdgeSamples(**{f: getattr(self, f)[rows] for f in self.__dataclass_fields__})
 
     def with_rows(self, rows: np.ndarray, other: _EdgeSamples) -> _EdgeSamples:
         """Give these samples with corners ``rows`` replaced by ``other``'s (in order)."""
@@ -268,6 +296,34 @@ class _EdgeSamples:
         return _EdgeSamples(
             **{f: put(getattr(self, f), getattr(other, f)) for f in self.__dataclass_fields__}
         )
+
+
+def _last_in(inside: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give how far (px, (n, 2) both) edges sampled evenly from ``t0`` to ``t1`` (n, 2)
+    with ``inside`` (n, 2, k) stay in: the last sample in before the first out, and that
+    first one out (t1 where none is)."""
+    k = inside.shape[-1]
+    step = (t1 - t0) / (k - 1)
+    first_out = np.where(inside.all(axis=-1), k, np.argmin(inside, axis=-1))
+    return t0 + step * np.maximum(first_out - 1, 0), np.minimum(t0 + step * first_out, t1)
+
+
+def _along_border(
+    camera: Camera, design: TroughDesign, cam_from_world: Rigid3, sel: np.ndarray,
+    edges: _EdgeSamples, short: np.ndarray, t0: np.ndarray, t1: np.ndarray,
+    length_px: np.ndarray, border_px: float, along_px: float,
+) -> np.ndarray:  # fmt: skip
+    """Give how far (px, (n, 2)) the ``short`` edges of corners ``sel`` stay in read along
+    the border (:meth:`_EdgeSamples.inside` with ``along_px``), to a tenth of the first
+    sampling's spacing: sampled again up to their first sample out."""
+    k = edges.uv.shape[2]
+    _, t_out = _last_in(edges.inside(camera, border_px, along_px), t0, t1)
+    t_hi = np.where(short, t_out, t1)
+    share = np.linspace(0.0, 1.0, k)
+    frac = (t0[..., None] + share * (t_hi - t0)[..., None]) / np.maximum(length_px[..., None], 1)
+    fine = _edge_samples(camera, design, cam_from_world, sel, frac)
+    t_in, _ = _last_in(fine.inside(camera, border_px, along_px), t0, t_hi)
+    return t_in
 
 
 def _edge_samples(

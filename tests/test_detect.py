@@ -163,6 +163,38 @@ def test_facets_cut_by_the_image_border_are_measured(tmp_path, conditions, low, 
     assert low <= np.median(errs) < high
 
 
+@pytest.mark.parametrize(
+    "conditions", [{}, {"noise": 0.03, "shot_noise": 0.03}], ids=["clean", "noisy"]
+)
+def test_corners_whose_facet_runs_into_the_border_are_measured(tmp_path, conditions):
+    # The principal point 470 px down puts the corners where facets (0, 2) and (1, 2)
+    # begin 18.5-20 px above the picture's bottom, their edges along the trough running
+    # out of it after 6.5-8 px of the 12 px border: read along the border, with their
+    # profiles parallel to it, they are measured; with the border kept all round, not.
+    scene = small_scene(camera={"cy": 1069.5}, **conditions)
+    truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, 1)}
+    near = [(0, 2, 0), (0, 2, 1), (1, 2, 0)]
+    assert all(17.0 < scene.camera.height - 0.5 - truth[k]["v"] < 21.0 for k in near)
+    path = tmp_path / scene.image_names[1]
+    path.write_bytes(render_image(scene, 1))
+    config = config_for(scene)
+    off = replace(config, predict=replace(config.predict, border_along_px=12.0))
+    found = {}
+    for name, c in (("along", config), ("off", off)):
+        result = detect_image(
+            path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[1], c
+        )
+        assert not result.skipped, result.skipped
+        assert score(scene, 1, result.observations)["wrong"] == 0
+        obs = result.observations
+        ids = zip(obs.row.tolist(), obs.col.tolist(), obs.corner.tolist(), strict=True)
+        found[name] = dict(zip(ids, obs.uv_px, strict=True))
+    assert not set(near) & set(found["off"])
+    errs = [np.hypot(*(found["along"][k] - (truth[k]["u"], truth[k]["v"]))) for k in near]
+    assert 0.005 < np.median(errs) < 0.15
+    assert max(errs) < 0.3
+
+
 def _scatter_contours(monkeypatch) -> None:
     """Make the contour pass's corners scatter by 40 px about a 15 px bias, as the
     contours that split facets by their shadows on a hazy, low-sun image (et150-hard)."""
