@@ -36,6 +36,11 @@ class ContourConfig:
     open_px: int = 3  # side of the opening's structuring element (odd)
     probe_share: float = 0.5  # probe this share of the region's half size into the facet
     min_half_px: float = 12.0  # smallest region half size
+    # Corners whose facet shows less (half_px, an edge the border cuts 15 px or less from
+    # its corner: recon.predict's border_along_px) are not read: the region holds more than
+    # the facet, and their contours were 1.6-4.6 px off on lawnmower's view 15, where the
+    # pose they pulled cost three other corners (the edges read them to 0.1 px).
+    min_facet_px: float = 18.0
     max_half_px: float = 60.0  # largest (cost; beyond, the pose is not the problem)
     polygon_px: float = 1.5  # tolerance of the contour's polygon (cv2.approxPolyDP)
 
@@ -58,7 +63,8 @@ def contour_corners(
     into_facet : (N, 2) ndarray
         Unit bisectors of the corners' two edges, pointing into the facet.
     half_px : (N,) ndarray
-        Half size of each region of interest (from the facet's size in the picture).
+        Half size of each region of interest (from the facet's size in the picture); a
+        corner with less than ``config.min_facet_px`` is not read.
 
     Returns
     -------
@@ -73,6 +79,8 @@ def contour_corners(
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (config.open_px, config.open_px))
     h_img, w_img = image.shape[:2]
     for i in range(n):
+        if half_px[i] < config.min_facet_px:
+            continue
         half = int(np.ceil(halves[i]))
         origin = np.rint(corner_uv_px[i]).astype(int) - half  # the region's (u, v) corner
         u0, v0 = int(origin[0]), int(origin[1])

@@ -5,6 +5,7 @@ the structure tensor against the computations they replace."""
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -23,7 +24,7 @@ from detect.edge_fit import (
     sample_linear,
 )
 from detect.preprocess import _structure_tensor_at, median_u8
-from detect.quadrants import contour_corners
+from detect.quadrants import ContourConfig, contour_corners
 from detect.subpixel import row_median, sample_profiles
 from recon.camera import Camera
 from recon.coarse_pose import _box_count
@@ -320,6 +321,20 @@ def test_contour_corner_not_found_off_the_facet():
     uv, found = contour_corners(image, (true_uv + 40.0)[None], into, np.array([15.0]))
     assert not found[0]
     np.testing.assert_array_equal(uv[0], true_uv + 40.0)
+
+
+def test_contour_corner_not_read_where_the_facet_shows_less_than_its_region():
+    # A facet the border cuts 15 px from its corner: its region would hold more than the
+    # facet shows, and the contour pass leaves the corner to the edges.
+    image, true_uv = _facets_image(0.0, 0.0)
+    into = np.array([[1.0, 1.0]]) / np.sqrt(2.0)
+    start = (true_uv + np.array([2.0, -1.0]))[None]
+    small = ContourConfig().min_facet_px - 3.0
+    _, found = contour_corners(image, start, into, np.array([small]))
+    assert not found[0]
+    relaxed = replace(ContourConfig(), min_facet_px=small)
+    uv, found = contour_corners(image, start, into, np.array([small]), relaxed)
+    assert found[0] and np.linalg.norm(uv[0] - true_uv) < 2.0
 
 
 def test_facet_agreement_forgives_a_moved_facet_not_a_misread_corner():
