@@ -24,7 +24,10 @@ class PredictConfig:
     edge_reach_px: float = 60.0  # farthest profile from the corner (full resolution)
     edge_share: float = 0.35  # ... and at most this share of the edge
     clear_of_gap_px: float = 3.0  # first profile this far from the corner (px)
-    border_px: float = 12.0  # corners nearer the image border are not predicted
+    # Edge samples nearer the image border are not measured (their profiles run out of
+    # it); a corner may lie border_along_px from it when its edges' samples are in (one
+    # 11 px from the border of small-fast's view 1 measures 0.06 px off).
+    border_px: float = 12.0
     # An edge running out of the picture is sampled as far as it stays in, and its corner
     # kept if this much (px) of each edge is left; 0: the whole edge must be in.
     border_edge_min_px: float = 15.0
@@ -184,10 +187,11 @@ def predict(
     """Give the corners ``cam_from_world`` should see, with their edges to measure.
 
     Corners out of the field of view (tested before projecting: the lens model folds far
-    points back into the image), within ``border_px`` of the image's border, on facets
-    seen from behind, or behind the receiver tube are left out; an edge the border cuts
-    is sampled as far as it stays in (``border_edge_min_px``), or where that leaves too
-    little, as far as it stays in read along the border (``border_along_px``).
+    points back into the image), within ``border_along_px`` of the image's border or with
+    edge samples within ``border_px`` of it, on facets seen from behind, or behind the
+    receiver tube are left out; an edge the border cuts is sampled as far as it stays in
+    (``border_edge_min_px``), or where that leaves too little, as far as it stays in read
+    along the border (``border_along_px``).
     """
     k = config.samples_per_edge
     # A first pass with coarse fractions gives each edge's length in pixels: from its far
@@ -249,7 +253,9 @@ def predict(
             edges = edges.with_rows(again, cut_edges)
             inside[again] = cut_edges.inside(camera, border, config.border_along_px)
     uv, normal, t_px, gap_k = edges.uv, edges.normal, edges.t_px, edges.gap_px
-    keep = edges.visible & camera.in_image(np.nan_to_num(edges.uv_corner, nan=-1e9), border)
+    keep = edges.visible & camera.in_image(
+        np.nan_to_num(edges.uv_corner, nan=-1e9), min(border, config.border_along_px)
+    )
     keep &= inside.all(axis=(1, 2))
     margin_m = config.receiver_margin_px / px_per_m
     keep &= ~_behind_receiver(design, corners[sel], centre, margin_m)

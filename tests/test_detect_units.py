@@ -30,7 +30,7 @@ from recon.camera import Camera
 from recon.coarse_pose import _box_count
 from recon.design import load_design
 from recon.detect_image import _put
-from recon.predict import corner_edges_world, predict
+from recon.predict import PredictConfig, corner_edges_world, predict
 from recon.robust_pnp import robust_pnp
 from recon.transforms import Rigid3, look_at
 
@@ -413,3 +413,21 @@ def test_a_corner_whose_facet_runs_out_of_the_field_of_view_is_predicted():
     np.testing.assert_allclose(pred.query.uv_px[row], uv, atol=1e-9)
     t = pred.query.edge_t_px[row]
     assert (t[:, 0] < 4.0).all() and (t[:, -1] > 40.0).all() and (t <= 61.0).all()
+
+
+def test_a_corner_10_px_from_the_border_is_predicted_when_its_profiles_are_in():
+    # A camera rolled by 0.6 rad puts corner (0, 0, 0) 10 px above the bottom of the
+    # picture, its two edges running up and away from it: their profiles lie in the
+    # picture, so the corner is kept (border_along_px), and not with 12 px all round.
+    design = load_design("small")
+    camera = Camera(1600, 1200, 1250.0, 1250.0, 800.0, 605.13, -0.04, 0.01)
+    up = np.array([np.sin(0.6), np.cos(0.6), 0.0])
+    pose = look_at(np.array([0.0, 0.9, 2.8]), np.array([0.0, 0.9, 0.0]), up)
+    pred = predict(camera, design, pose)
+    row = [tuple(i) for i in pred.ids.tolist()].index((0, 0, 0))
+    assert 9.5 < camera.height - 0.5 - pred.query.uv_px[row, 1] < 10.5
+    edge_uv, normal = pred.query.edge_uv_px[row], pred.query.edge_normal[row]
+    for side in (-12.0, 12.0):
+        assert camera.in_image((edge_uv + side * normal).reshape(-1, 2)).all()
+    all_round = predict(camera, design, pose, PredictConfig(border_along_px=12.0))
+    assert (0, 0, 0) not in {tuple(i) for i in all_round.ids.tolist()}
