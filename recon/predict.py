@@ -24,10 +24,20 @@ class PredictConfig:
     edge_reach_px: float = 60.0  # farthest profile from the corner (full resolution)
     edge_share: float = 0.35  # ... and at most this share of the edge
     clear_of_gap_px: float = 3.0  # first profile this far from the corner (px)
-    border_px: float = 12.0  # corners nearer the image border are not predicted
+    # Edge samples nearer the image border are not measured (their profiles run out of
+    # it); a corner may lie border_along_px from it when its edges' samples are in (one
+    # 11 px from the border of small-fast's view 1 measures 0.06 px off).
+    border_px: float = 12.0
     # An edge running out of the picture is sampled as far as it stays in, and its corner
     # kept if this much (px) of each edge is left; 0: the whole edge must be in.
     border_edge_min_px: float = 15.0
+    # Where that leaves less, an edge running into the border (its profiles parallel to
+    # it) is sampled on as far as its samples stay this far (px) from the border, with
+    # their profiles border_px either side of the edge in the picture, and its corner kept
+    # if this much of the edge is left: the strips run 4 px on from the last sample. Such
+    # corners 19-20 px from the border of lawnmower's views measure 0.02-0.17 px off.
+    border_along_px: float = 6.0
+    border_along_min_px: float = 5.0
     receiver_margin_px: float = 4.0  # corners this near the receiver's outline are hidden
 
 
@@ -164,6 +174,10 @@ def _behind_receiver(
     return along & (dist < design.receiver_diameter_m / 2.0 + margin_m)
 
 
+# The corner, the far end of each edge, then its half, quarter, ... (predict's lengths).
+_LENGTH_FRACTIONS = np.array([0.0, 1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125])
+
+
 def predict(
     camera: Camera,
     design: TroughDesign,
@@ -173,27 +187,33 @@ def predict(
     """Give the corners ``cam_from_world`` should see, with their edges to measure.
 
     Corners out of the field of view (tested before projecting: the lens model folds far
-    points back into the image), within ``border_px`` of the image's border, on facets
-    seen from behind, or behind the receiver tube are left out; an edge the border cuts
-    is sampled as far as it stays in (``border_edge_min_px``).
+    points back into the image), within ``border_along_px`` of the image's border or with
+    edge samples within ``border_px`` of it, on facets seen from behind, or behind the
+    receiver tube are left out; an edge the border cuts is sampled as far as it stays in
+    (``border_edge_min_px``), or where that leaves too little, as far as it stays in read
+    along the border (``border_along_px``).
     """
     k = config.samples_per_edge
-    # A first pass with coarse fractions gives each edge's length in pixels.
-    base = np.linspace(0.0, 1.0, 2)
-    ids, corners, pts, _, _ = corner_edges_world(design, base)
-    pts_cam = cam_from_world.apply(pts.reshape(-1, 3))
+    # A first pass with coarse fractions gives each edge's length in pixels: from its far
+    # end, or where that is out of the field of view, from the farthest of its halves,
+    # quarters, ... that is in (the edge's pixels near the corner are what is measured;
+    # requiring the far end lost corners of facets running out of the picture).
+    ids, corners, pts, _, _ = corner_edges_world(design, _LENGTH_FRACTIONS)
+    n_all, n_frac = len(ids), len(_LENGTH_FRACTIONS)
+    pts_cam = cam_from_world.apply(pts.reshape(-1, 3)).reshape(n_all, 2, n_frac, 3)
     centre = cam_from_world.centre()
-    ok = camera.in_field_of_view(pts_cam).reshape(-1, 2, 2).all(axis=(1, 2))
+    fov = camera.in_field_of_view(pts_cam.reshape(-1, 3)).reshape(n_all, 2, n_frac)
+    ok = fov[:, :, 0].all(axis=1) & fov[:, :, 1:].any(axis=2).all(axis=1)
     ok &= _facing(design, corners, centre)
     if not ok.any():
         return _empty(k)
     sel = np.flatnonzero(ok)
-    uv_ends = np.full((len(pts_cam), 2), np.nan)
-    fov = camera.in_field_of_view(pts_cam)
-    uv_ends[fov] = camera.project(pts_cam[fov])
-    uv_ends = uv_ends.reshape(-1, 2, 2, 2)[sel]
-    length_px = np.linalg.norm(uv_ends[:, :, 1] - uv_ends[:, :, 0], axis=-1)  # (n, 2)
-    depth = pts_cam.reshape(-1, 2, 2, 3)[sel, 0, 0, 2]
+    far = 1 + np.argmax(fov[sel, :, 1:], axis=2)  # (n, 2) the farthest fraction in view
+    near_cam = pts_cam[sel, :, 0].reshape(-1, 3)
+    far_cam = np.take_along_axis(pts_cam[sel], far[..., None, None], axis=2).reshape(-1, 3)
+    chord = np.linalg.norm(camera.project(far_cam) - camera.project(near_cam), axis=1)
+    length_px = chord.reshape(-1, 2) / _LENGTH_FRACTIONS[far]  # (n, 2)
+    depth = pts_cam[sel, 0, 0, 2]
     px_per_m = camera.fx / depth
     # The gap crossing an edge at the corner lies beyond the corner, outside the facet, so
     # the first profile needs only to clear its blur. (Starting beyond the gap's width
@@ -211,9 +231,17 @@ def predict(
         # An edge running out of the picture is sampled only as far as it stays in: the
         # corners of a facet cut by the image border are measured from what is left.
         cut = inside[..., 0] & ~inside.all(axis=-1)  # (n, 2)
-        last = np.argmin(inside, axis=-1) - 1  # last sample in before the first out
-        t1_cut = t0 + (t1 - t0) * np.maximum(last, 0) / (k - 1)
+        t1_cut, _ = _last_in(inside, t0, t1)
         usable = ~cut | (t1_cut - t0 >= config.border_edge_min_px)
+        short = cut & ~usable
+        rows = np.flatnonzero(short.any(axis=1))
+        if len(rows) and config.border_along_px < border:
+            t1_along = _along_border(
+                camera, design, cam_from_world, sel[rows], edges.subset(rows), short[rows],
+                t0[rows], t1[rows], length_px[rows], border, config.border_along_px,
+            )  # fmt: skip
+            t1_cut[rows] = np.where(short[rows], t1_along, t1_cut[rows])
+            usable[rows] |= short[rows] & (t1_along - t0[rows] >= config.border_along_min_px)
         t1 = np.where(cut, t1_cut, t1)
         again = np.flatnonzero(cut.any(axis=1) & usable.all(axis=1))
         if len(again):
@@ -223,9 +251,11 @@ def predict(
             )
             cut_edges = _edge_samples(camera, design, cam_from_world, sel[again], frac_cut)
             edges = edges.with_rows(again, cut_edges)
-            inside[again] = cut_edges.inside(camera, border)
+            inside[again] = cut_edges.inside(camera, border, config.border_along_px)
     uv, normal, t_px, gap_k = edges.uv, edges.normal, edges.t_px, edges.gap_px
-    keep = edges.visible & camera.in_image(np.nan_to_num(edges.uv_corner, nan=-1e9), border)
+    keep = edges.visible & camera.in_image(
+        np.nan_to_num(edges.uv_corner, nan=-1e9), min(border, config.border_along_px)
+    )
     keep &= inside.all(axis=(1, 2))
     margin_m = config.receiver_margin_px / px_per_m
     keep &= ~_behind_receiver(design, corners[sel], centre, margin_m)
@@ -244,10 +274,22 @@ class _EdgeSamples:
     gap_px: np.ndarray  # (n, 2, k) gap width beyond the edge; 0 where no facet is beyond
     visible: np.ndarray  # (n,) every point in the field of view
 
-    def inside(self, camera: Camera, border_px: float) -> np.ndarray:
-        """Tell which edge samples (n, 2, k) lie ``border_px`` inside the image."""
+    def inside(self, camera: Camera, border_px: float, along_px: float | None = None) -> np.ndarray:
+        """Tell which edge samples (n, 2, k) lie ``border_px`` inside the image; with
+        ``along_px``, which lie that far inside with the points ``border_px`` either side
+        of them along the edge's normal in the image (an edge running into the border)."""
         flat = np.nan_to_num(self.uv.reshape(-1, 2), nan=-1e9)
-        return camera.in_image(flat, border_px).reshape(self.uv.shape[:3])
+        if along_px is None:
+            return camera.in_image(flat, border_px).reshape(self.uv.shape[:3])
+        normal = np.nan_to_num(self.normal.reshape(-1, 2))
+        out = camera.in_image(flat, min(along_px, border_px))
+        for side in (-1.0, 1.0):
+            out &= camera.in_image(flat + side * border_px * normal)
+        return out.reshape(self.uv.shape[:3])
+
+    def subset(self, rows: np.ndarray) -> _EdgeSamples:
+        """Give the corners ``rows`` alone."""
+        return _EdgeSamples(**{f: getattr(self, f)[rows] for f in self.__dataclass_fields__})
 
     def with_rows(self, rows: np.ndarray, other: _EdgeSamples) -> _EdgeSamples:
         """Give these samples with corners ``rows`` replaced by ``other``'s (in order)."""
@@ -260,6 +302,34 @@ class _EdgeSamples:
         return _EdgeSamples(
             **{f: put(getattr(self, f), getattr(other, f)) for f in self.__dataclass_fields__}
         )
+
+
+def _last_in(inside: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give how far (px, (n, 2) both) edges sampled evenly from ``t0`` to ``t1`` (n, 2)
+    with ``inside`` (n, 2, k) stay in: the last sample in before the first out, and that
+    first one out (t1 where none is)."""
+    k = inside.shape[-1]
+    step = (t1 - t0) / (k - 1)
+    first_out = np.where(inside.all(axis=-1), k, np.argmin(inside, axis=-1))
+    return t0 + step * np.maximum(first_out - 1, 0), np.minimum(t0 + step * first_out, t1)
+
+
+def _along_border(
+    camera: Camera, design: TroughDesign, cam_from_world: Rigid3, sel: np.ndarray,
+    edges: _EdgeSamples, short: np.ndarray, t0: np.ndarray, t1: np.ndarray,
+    length_px: np.ndarray, border_px: float, along_px: float,
+) -> np.ndarray:  # fmt: skip
+    """Give how far (px, (n, 2)) the ``short`` edges of corners ``sel`` stay in read along
+    the border (:meth:`_EdgeSamples.inside` with ``along_px``), to a tenth of the first
+    sampling's spacing: sampled again up to their first sample out."""
+    k = edges.uv.shape[2]
+    _, t_out = _last_in(edges.inside(camera, border_px, along_px), t0, t1)
+    t_hi = np.where(short, t_out, t1)
+    share = np.linspace(0.0, 1.0, k)
+    frac = (t0[..., None] + share * (t_hi - t0)[..., None]) / np.maximum(length_px[..., None], 1)
+    fine = _edge_samples(camera, design, cam_from_world, sel, frac)
+    t_in, _ = _last_in(fine.inside(camera, border_px, along_px), t0, t_hi)
+    return t_in
 
 
 def _edge_samples(

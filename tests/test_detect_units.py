@@ -5,6 +5,7 @@ the structure tensor against the computations they replace."""
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -23,7 +24,7 @@ from detect.edge_fit import (
     sample_linear,
 )
 from detect.preprocess import _structure_tensor_at, median_u8
-from detect.quadrants import contour_corners
+from detect.quadrants import ContourConfig, contour_corners
 from detect.subpixel import (
     ProfileConfig,
     measure_gap_lines,
@@ -33,7 +34,9 @@ from detect.subpixel import (
 )
 from recon.camera import Camera
 from recon.coarse_pose import _box_count
+from recon.design import load_design
 from recon.detect_image import _put
+from recon.predict import PredictConfig, corner_edges_world, predict
 from recon.robust_pnp import robust_pnp
 from recon.transforms import Rigid3, look_at
 
@@ -357,6 +360,20 @@ def test_contour_corner_not_found_off_the_facet():
     np.testing.assert_array_equal(uv[0], true_uv + 40.0)
 
 
+def test_contour_corner_not_read_where_the_facet_shows_less_than_its_region():
+    # A facet the border cuts 15 px from its corner: its region would hold more than the
+    # facet shows, and the contour pass leaves the corner to the edges.
+    image, true_uv = _facets_image(0.0, 0.0)
+    into = np.array([[1.0, 1.0]]) / np.sqrt(2.0)
+    start = (true_uv + np.array([2.0, -1.0]))[None]
+    small = ContourConfig().min_facet_px - 3.0
+    _, found = contour_corners(image, start, into, np.array([small]))
+    assert not found[0]
+    relaxed = replace(ContourConfig(), min_facet_px=small)
+    uv, found = contour_corners(image, start, into, np.array([small]), relaxed)
+    assert found[0] and np.linalg.norm(uv[0] - true_uv) < 2.0
+
+
 def test_facet_agreement_forgives_a_moved_facet_not_a_misread_corner():
     ids = np.array([[0, 0]] * 4 + [[0, 1]] * 4 + [[1, 0]] * 2)
     offset = np.zeros((10, 2))
@@ -415,3 +432,39 @@ def test_a_lit_band_beyond_the_outer_edge_is_left_out_of_its_fit():
     outside = clean.copy()
     outside[0, s > 2.0] = np.nan
     assert _clear_reach_px(outside, s, np.array([0.0]), np.array([4.0]))[0] == 4.0
+
+
+def test_a_corner_whose_facet_runs_out_of_the_field_of_view_is_predicted():
+    # Looking down beside the small trough: facet (1, 0)'s edge across the aperture runs
+    # out of the 1600 x 1200 picture and its far end beyond the field of view, while its
+    # corner (1, 0, 0) lies 129 px inside the border with 60 px of each edge in.
+    design = load_design("small")
+    camera = Camera(1600, 1200, 1250.0, 1250.0, 800.0, 600.0, -0.04, 0.01)
+    pose = look_at(np.array([-1.5, 0.0, 2.8]), np.array([-1.5, 0.0, 0.0]), np.array([0, 1.0, 0]))
+    _, _, ends, _, _ = corner_edges_world(design, np.array([0.0, 1.0]))
+    index = design.corner_index(1, 0, 0)
+    assert not camera.in_field_of_view(pose.apply(ends[index, 1, 1][None]))[0]
+    pred = predict(camera, design, pose)
+    row = [tuple(i) for i in pred.ids.tolist()].index((1, 0, 0))
+    uv = camera.project_world(design.corners_m().reshape(-1, 3)[index][None], pose)[0]
+    np.testing.assert_allclose(pred.query.uv_px[row], uv, atol=1e-9)
+    t = pred.query.edge_t_px[row]
+    assert (t[:, 0] < 4.0).all() and (t[:, -1] > 40.0).all() and (t <= 61.0).all()
+
+
+def test_a_corner_10_px_from_the_border_is_predicted_when_its_profiles_are_in():
+    # A camera rolled by 0.6 rad puts corner (0, 0, 0) 10 px above the bottom of the
+    # picture, its two edges running up and away from it: their profiles lie in the
+    # picture, so the corner is kept (border_along_px), and not with 12 px all round.
+    design = load_design("small")
+    camera = Camera(1600, 1200, 1250.0, 1250.0, 800.0, 605.13, -0.04, 0.01)
+    up = np.array([np.sin(0.6), np.cos(0.6), 0.0])
+    pose = look_at(np.array([0.0, 0.9, 2.8]), np.array([0.0, 0.9, 0.0]), up)
+    pred = predict(camera, design, pose)
+    row = [tuple(i) for i in pred.ids.tolist()].index((0, 0, 0))
+    assert 9.5 < camera.height - 0.5 - pred.query.uv_px[row, 1] < 10.5
+    edge_uv, normal = pred.query.edge_uv_px[row], pred.query.edge_normal[row]
+    for side in (-12.0, 12.0):
+        assert camera.in_image((edge_uv + side * normal).reshape(-1, 2)).all()
+    all_round = predict(camera, design, pose, PredictConfig(border_along_px=12.0))
+    assert (0, 0, 0) not in {tuple(i) for i in all_round.ids.tolist()}
