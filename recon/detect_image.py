@@ -121,8 +121,9 @@ class DetectConfig:
         for name in ("cross_check_px", "contour_max_median_px", "max_agreement_px"):
             if getattr(out, name) <= 0:
                 raise ValueError(f"detection config: {name} must be positive")
-        if out.predict.border_edge_min_px < 0:
-            raise ValueError("detection config: predict.border_edge_min_px must be >= 0")
+        for name in ("border_edge_min_px", "border_along_px", "border_along_min_px"):
+            if getattr(out.predict, name) < 0:
+                raise ValueError(f"detection config: predict.{name} must be >= 0")
         if out.predict.samples_per_edge < max(2, out.corners.min_inliers):
             raise ValueError(
                 "detection config: predict.samples_per_edge must be at least 2 and"

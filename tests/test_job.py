@@ -277,6 +277,7 @@ def test_job_config_file(tmp_path):
         ("[detection.corners]\nmin_inliers = 2.5\n", r"min_inliers must be a whole number"),
         ("[detection]\ncross_check_px = -1.0\n", r"cross_check_px must be positive"),
         ("[detection.predict]\nsamples_per_edge = 1\n", r"samples_per_edge must be at least"),
+        ("[detection.predict]\nborder_along_px = -1.0\n", r"border_along_px must be >= 0"),
     ):
         (tmp_path / "bad.toml").write_text(table)
         with pytest.raises(InputError, match=match):
