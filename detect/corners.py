@@ -94,6 +94,14 @@ class CornerConfig:
     # orbit's and lawnmower's accuracy unchanged).
     min_contrast_sigma: float = 2.5
     outlier_sigma: float = 3.0  # robust rejection of single profiles
+    # An edge whose kept profiles scatter about its line by more than this (RMS, px) is
+    # not found: its robust scale has grown with the scatter, so everything counts as an
+    # inlier, and what it follows is no edge (noise, or other structures in the window).
+    # A real edge's profiles lie within 0.3 to 0.6 px of its line. In the first, 8 px
+    # pass from a coarse pose 9 to 12 px off (et150-hard views 8, 9, 11, 15) such edges
+    # gave three of every four corners found, 4 to 40 px off, and robust PnP kept the pose
+    # where it started; without them it converged to 0.16 to 0.53 px (0: no bound).
+    max_residual_px: float = 1.0
     min_scale_px: float = 0.15  # floor of the robust scale (quantisation, JPEG)
     # The reported pass (recon.measure_pass) measures each corner again from a longer
     # stretch of its edges, this far (px) and this share of each edge with this many
@@ -487,6 +495,7 @@ def refine_corners(
     alpha = np.zeros(n)
     alpha[well] = np.linalg.solve(mat[well], rhs[well][..., None])[:, 0, 0]
     uv = point[:, 0] + alpha[:, None] * direction[:, 0]
+    edge_ok &= (config.max_residual_px <= 0) | (rms <= config.max_residual_px)
     found = edge_ok.all(axis=1) & well & np.isfinite(uv).all(axis=1)
     uv = np.where(found[:, None], uv, query.uv_px)
     sin_angle = np.abs(det) / np.maximum(

@@ -5,6 +5,7 @@ the structure tensor against the computations they replace."""
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -12,7 +13,15 @@ import pytest
 from scipy.special import erf
 
 from detect.confidence import corner_confidence, facet_agreement_px
-from detect.corners import CornerMeasurements, _clear_reach_px, _nanmedian_rows, better_reading
+from detect.corners import (
+    CornerConfig,
+    CornerMeasurements,
+    CornerQuery,
+    _clear_reach_px,
+    _nanmedian_rows,
+    better_reading,
+    refine_corners,
+)
 from detect.edge_fit import (
     EdgeFitConfig,
     _Step,
@@ -309,6 +318,35 @@ def test_contour_corner_of_the_facet_in_its_quadrant(angle_deg):
     noisy, _ = _facets_image(angle_deg, 12.0)
     uv_noisy, found = contour_corners(noisy, start[None], into, np.array([40.0]))
     assert found[0] and 0.3 < np.linalg.norm(uv_noisy[0] - true_uv) < 3.0
+
+
+def _corner_query(corner_uv_px: np.ndarray, gap_px: float, k: int = 10) -> CornerQuery:
+    """Give the query of an axis-aligned corner whose facet lies towards +u and +v."""
+    t = np.linspace(3.0, 60.0, k)
+    along = [corner_uv_px + t[:, None] * np.array(d) for d in ((0.0, 1.0), (1.0, 0.0))]
+    normal = [np.tile(n, (k, 1)) for n in ((-1.0, 0.0), (0.0, -1.0))]
+    return CornerQuery(
+        corner_uv_px[None], np.stack(along)[None], np.stack(normal)[None],
+        np.stack([t, t])[None], np.full((1, 2, k), gap_px),
+    )  # fmt: skip
+
+
+def test_edges_that_scatter_off_their_line_give_no_corner():
+    # Noise the image's noise estimate misses (JPEG hides it from neighbour differences:
+    # 3 grey levels estimated on et150-hard, about twice that there) passes the contrast
+    # test, and a window 8 px wide then finds "edges" in plain mirror: their profiles
+    # scatter by pixels about any line, and everything is an inlier of its robust scale.
+    uncapped = replace(CornerConfig(), max_residual_px=0.0)
+    for seed in range(4):
+        image, true_uv = _facets_image(0.0, 20.0, seed)
+        on_corner = _corner_query(true_uv + np.array([3.0, -2.0]), 4.0)
+        in_mirror = _corner_query(true_uv + np.array([25.0, 25.0]), 4.0)
+        found = refine_corners(image, on_corner, 8.0, 6.0)
+        assert found.found[0] and np.linalg.norm(found.uv_px[0] - true_uv) < 0.3
+        assert found.residual_px[0] < 0.5
+        loose = refine_corners(image, in_mirror, 8.0, 6.0, uncapped)
+        assert loose.found[0] and loose.residual_px[0] > 2.0
+        assert not refine_corners(image, in_mirror, 8.0, 6.0).found[0]
 
 
 def test_contour_corner_not_found_off_the_facet():
