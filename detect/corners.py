@@ -109,9 +109,16 @@ class CornerConfig:
     # first 60 px of an edge carry too few profiles for a faint or noisy edge: its line
     # wanders by a third of a pixel (et150-hard); the longer line averages more of it,
     # while the short one stays where the long runs into a shadow, a support or a bend.
-    long_reach_px: float = 150.0
+    # 250 px and 30 profiles (from 150 px and 20: the same 8 px spacing along more of a
+    # long edge): et150-hard's bench recall 61.6 -> 66.1 %, median 0.432 -> 0.407 px
+    # (p95 1.01 -> 1.07 with the corners gained), lawnmower's median 0.046 -> 0.041 and
+    # p95 0.30 -> 0.25, orbit's about the same, small-fast's median 0.045 -> 0.038 (its
+    # p95, the 4th worst of 65 corners, 0.28 -> 0.49); a fifth more time per image. A
+    # share beyond 0.45 read the small trough's corners worse (9 of 64 beyond 0.3 px at
+    # 0.8, against 3).
+    long_reach_px: float = 250.0
     long_share: float = 0.45
-    long_samples: int = 20
+    long_samples: int = 30
 
 
 @dataclass(frozen=True)

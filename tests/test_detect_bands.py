@@ -56,8 +56,9 @@ def test_any_rotation_ids_exact_and_subpixel(tmp_path):
     [
         ({"blur_px": 1.5}, 0.005, 0.1),
         ({"motion_blur_px": 3.0, "motion_blur_deg": 30.0}, 0.008, 0.12),
-        # Noise-free, the same views measure 0.017 px: the floor is above that.
-        ({"noise": 0.03, "shot_noise": 0.03}, 0.02, 0.2),
+        # Noise-free, the same views measure 0.0125 px (noisy 0.0158) with the corners
+        # read from 250 px of their edges: the floor is above that.
+        ({"noise": 0.03, "shot_noise": 0.03}, 0.014, 0.2),
     ],
     ids=["blur", "motion-blur", "noise"],
 )
