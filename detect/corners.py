@@ -217,6 +217,7 @@ def measure_edges(
     narrow = (gaps >= 0.5) & (gaps <= config.narrow_gap_max_px)
     offset = np.zeros(len(gaps))
     contrast = np.zeros(len(gaps))
+    shown = np.zeros(len(gaps))
     valid = np.zeros(len(gaps), bool)
     reach = search_px + config.line_margin_px + 4.0
     lut = linear_lut(fit_config.gamma)
@@ -225,6 +226,7 @@ def measure_edges(
         prof = _strip_mean(sample_profiles, image, centres[narrow], normals[narrow], s)
         res = measure_gap_lines(prof, s, gaps[narrow], search_px, config)
         offset[narrow], contrast[narrow], valid[narrow] = res.offset_px, res.contrast, res.valid
+        shown[narrow] = res.shown()
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
             # A gap lit between its two facets' levels (a staircase: sunlit ground or the
@@ -259,8 +261,9 @@ def measure_edges(
     if step.any():
         s = np.arange(-reach, reach + 1e-9, config.step_px)
         prof = _strip_mean(sample_profiles, image, centres[step], normals[step], s)
-        res = measure_steps(prof, s, search_px, config)
+        res = measure_steps(prof, s, search_px, config, gaps[step])
         offset[step], contrast[step], valid[step] = res.offset_px, res.contrast, res.valid
+        shown[step] = res.shown()
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
             g = gaps[step]
@@ -296,7 +299,10 @@ def measure_edges(
                     valid_step[tried[dropped]] = False
                     valid[step] = valid_step
             offset[step] = np.where(ok, edges, res.offset_px)
-    return EdgeOffsets(offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape))
+    shown = np.where(narrow, contrast, shown)
+    return EdgeOffsets(
+        offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape), shown.reshape(shape)
+    )
 
 
 def _opposite_gradients(
@@ -408,7 +414,8 @@ def _fit_edges(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Fit ``offset = a + b t`` robustly per edge; shapes (E, K) in, (E,) out.
 
-    Returns a, b, RMS residual, inlier count and the standard error of a.
+    Returns a, b, RMS residual, inlier count and the standard error of a, and which
+    profiles are the inliers (E, K).
     """
     use = ok.copy()
     a = np.zeros(len(t))
@@ -436,7 +443,7 @@ def _fit_edges(
     sigma_a = np.maximum(rms, config.min_scale_px) * np.sqrt(
         1.0 / np.maximum(n, 1) + t_mean**2 / np.maximum(sxx, 1e-9)
     )
-    return a, b, rms, n, sigma_a
+    return a, b, rms, n, sigma_a, use
 
 
 def _nanmedian_rows(values: np.ndarray) -> np.ndarray:
@@ -483,11 +490,13 @@ def refine_corners(
     ok = meas.valid & contrast_ok
     # A strip's profile measures the edge at the strip's middle.
     t = query.edge_t_px.reshape(2 * n, k) + strip_offsets_px(config.profile).mean()
-    a, b, rms, n_in, sigma_a = _fit_edges(
+    a, b, rms, n_in, sigma_a, inlier = _fit_edges(
         t, meas.offset_px.reshape(2 * n, k), ok.reshape(2 * n, k), config
     )
     a, b, rms, n_in, sigma_a = (x.reshape(n, 2) for x in (a, b, rms, n_in, sigma_a))
     share = n_in / k
+    # The profiles on the line that show the edge as the kind predicted.
+    shown = inlier.reshape(n, 2, k) & (meas.shown() >= config.min_contrast_sigma * noise_sigma)
     edge_ok = (n_in >= config.min_inliers) & (share >= config.min_inlier_share)
 
     normal = query.edge_normal[:, :, 0, :]  # (N, 2, 2) at the sample nearest the corner
@@ -520,5 +529,5 @@ def refine_corners(
         inlier_share=share.min(axis=1),
         contrast_sigma=med_contrast / max(noise_sigma, 1e-9),
         shift_px=np.linalg.norm(uv - query.uv_px, axis=1),
-        edge_support=share,
+        edge_support=shown.sum(axis=-1) / k,
     )

@@ -34,6 +34,15 @@ class ProfileConfig:
     # is that of the strip's middle. 0: single profiles.
     strip_px: float = 4.0
     strip_spacing_px: float = 1.0  # between the parallel profiles (about independent noise)
+    # Whether a step shows (detect.corners' edge_support, which the column test of
+    # recon.column_check scores) is judged by its height between its two levels: the
+    # medians of each side from 2.5 px (clear of the blur) to this far from the edge
+    # (0: single samples 2.5 px either side, as its position is judged). A thin gap line
+    # has one level on both sides, and single samples 2.5 px from its flank read half
+    # its depth as a step: a grid a column off then showed its outer steps where the
+    # real grid has a gap. With 7 px the true labelling of et150-hard's views 0, 4, 6, 8,
+    # 9, 11, 13, 15 led the best labelling a column off by 10 to 25 edges, against 6 to 20.
+    step_level_far_px: float = 7.0
 
 
 @dataclass(frozen=True)
@@ -47,11 +56,19 @@ class EdgeOffsets:
     contrast : ndarray
         Grey-level depth of the gap line, or height of the step.
     valid : bool ndarray
+    shown_contrast : ndarray or None
+        The contrast by which the edge is judged to show (edge support), where it is
+        judged otherwise than ``contrast``: a step's height between its levels.
     """
 
     offset_px: np.ndarray
     contrast: np.ndarray
     valid: np.ndarray
+    shown_contrast: np.ndarray | None = None
+
+    def shown(self) -> np.ndarray:
+        """Give ``shown_contrast``, or ``contrast`` where it is not set."""
+        return self.contrast if self.shown_contrast is None else self.shown_contrast
 
 
 def sample_profiles(
@@ -195,14 +212,18 @@ def measure_gap_lines(
 
 
 def measure_steps(
-    profiles: np.ndarray, s_px: np.ndarray, search_px: float, config: ProfileConfig
-) -> EdgeOffsets:
+    profiles: np.ndarray, s_px: np.ndarray, search_px: float, config: ProfileConfig,
+    gap_px: np.ndarray | None = None,
+) -> EdgeOffsets:  # fmt: skip
     """Give facet-edge offsets from profiles across a brightness step (outer edge).
 
     Parameters
     ----------
     profiles : (M, S) ndarray
         Intensities at ``s_px``, s = 0 on the predicted facet edge, positive outwards.
+    gap_px : (M,) ndarray, optional
+        Width of a wide gap beyond the edge (0: none): the level beyond is read short of
+        the next facet.
     """
     step = float(s_px[1] - s_px[0])
     filled = np.nan_to_num(profiles, nan=0.0)
@@ -226,8 +247,30 @@ def measure_steps(
     hi = np.clip(peak + int(2.5 / step), 0, len(s_px) - 1)
     del n_side
     contrast = np.abs(smooth[idx, lo] - smooth[idx, hi])
+    shown = contrast
+    if config.step_level_far_px > 2.5:
+        shown = np.minimum(contrast, _level_step(smooth, s_px, s0, gap_px, config))
     valid = (total > 0) & (np.abs(centre) <= search_px) & ~np.isnan(profiles).any(axis=1)
-    return EdgeOffsets(centre, contrast, valid)
+    return EdgeOffsets(centre, contrast, valid, shown)
+
+
+def _level_step(
+    smooth: np.ndarray, s_px: np.ndarray, edge_px: np.ndarray, gap_px: np.ndarray | None,
+    config: ProfileConfig,
+) -> np.ndarray:  # fmt: skip
+    """Give each step's height between its levels, shape (M,): the difference of the
+    medians of ``smooth`` (M, S) from 2.5 px to ``config.step_level_far_px`` either side
+    of ``edge_px`` (M,), beyond it short of a wide gap's far side (2 px); inf where a
+    side has no sample (the caller keeps its other reading)."""
+    rel = s_px[None, :] - edge_px[:, None]
+    far = np.full(len(edge_px), config.step_level_far_px)
+    if gap_px is not None:
+        far = np.where(gap_px > 0, np.clip(gap_px - 2.0, 3.5, far), far)
+    before = (rel <= -2.5) & (rel >= -config.step_level_far_px)
+    beyond = (rel >= 2.5) & (rel <= far[:, None])
+    height = np.abs(_window_median(smooth, before) - _window_median(smooth, beyond))
+    empty = (before.sum(axis=1) == 0) | (beyond.sum(axis=1) == 0)
+    return np.where(empty | ~np.isfinite(height), np.inf, height)
 
 
 def _take_rows(values: np.ndarray, index: np.ndarray) -> np.ndarray:

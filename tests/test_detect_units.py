@@ -33,7 +33,7 @@ from detect.edge_fit import (
 )
 from detect.preprocess import _structure_tensor_at, median_u8
 from detect.quadrants import contour_corners
-from detect.subpixel import row_median, sample_profiles
+from detect.subpixel import ProfileConfig, measure_steps, row_median, sample_profiles
 from recon.camera import Camera
 from recon.coarse_pose import _box_count
 from recon.detect_image import _put
@@ -347,6 +347,31 @@ def test_edges_that_scatter_off_their_line_give_no_corner():
         loose = refine_corners(image, in_mirror, 8.0, 6.0, uncapped)
         assert loose.found[0] and loose.residual_px[0] > 2.0
         assert not refine_corners(image, in_mirror, 8.0, 6.0).found[0]
+
+
+def test_a_thin_gap_line_shows_no_step_height():
+    # A grid a column off predicts the module's outer steps where the real grid has a 2 px
+    # gap between two facets alike: single samples 2.5 px either side of the line's flank
+    # read half its depth as a step's height; the levels either side clear of the blur
+    # read none, and the edge does not show. A real step shows its height both ways.
+    s = np.arange(-9.0, 9.0 + 1e-9, 0.25)
+    blur = 1.2
+
+    def edge(at: float) -> np.ndarray:
+        return 0.5 * (1.0 + erf((s - at) / (np.sqrt(2.0) * blur)))
+
+    line = 200.0 - 140.0 * (edge(0.0) - edge(2.0))
+    step = 200.0 - 140.0 * edge(0.0)
+    profiles = np.stack([line, step])
+    single = measure_steps(profiles, s, 2.5, ProfileConfig(step_level_far_px=0.0))
+    levels = measure_steps(profiles, s, 2.5, ProfileConfig())
+    np.testing.assert_array_equal(single.shown(), single.contrast)
+    assert single.contrast[0] > 50.0
+    assert levels.shown()[0] < 5.0
+    assert 125.0 < levels.shown()[1] <= single.shown()[1] < 141.0
+    # Where the edge lies, and the contrast its measurement is judged by, stay as they were.
+    np.testing.assert_array_equal(levels.contrast, single.contrast)
+    np.testing.assert_array_equal(levels.offset_px, single.offset_px)
 
 
 def test_contour_corner_not_found_off_the_facet():
