@@ -94,6 +94,14 @@ class CornerConfig:
     # orbit's and lawnmower's accuracy unchanged).
     min_contrast_sigma: float = 2.5
     outlier_sigma: float = 3.0  # robust rejection of single profiles
+    # An edge whose kept profiles scatter about its line by more than this (RMS, px) is
+    # not found: its robust scale has grown with the scatter, so everything counts as an
+    # inlier, and what it follows is no edge (noise, or other structures in the window).
+    # A real edge's profiles lie within 0.3 to 0.6 px of its line. In the first, 8 px
+    # pass from a coarse pose 9 to 12 px off (et150-hard views 8, 9, 11, 15) such edges
+    # gave three of every four corners found, 4 to 40 px off, and robust PnP kept the pose
+    # where it started; without them it converged to 0.16 to 0.53 px (0: no bound).
+    max_residual_px: float = 1.0
     min_scale_px: float = 0.15  # floor of the robust scale (quantisation, JPEG)
     # The reported pass (recon.measure_pass) measures each corner again from a longer
     # stretch of its edges, this far (px) and this share of each edge with this many
@@ -101,9 +109,16 @@ class CornerConfig:
     # first 60 px of an edge carry too few profiles for a faint or noisy edge: its line
     # wanders by a third of a pixel (et150-hard); the longer line averages more of it,
     # while the short one stays where the long runs into a shadow, a support or a bend.
-    long_reach_px: float = 150.0
+    # 250 px and 30 profiles (from 150 px and 20: the same 8 px spacing along more of a
+    # long edge): et150-hard's bench recall 61.6 -> 66.1 %, median 0.432 -> 0.407 px
+    # (p95 1.01 -> 1.07 with the corners gained), lawnmower's median 0.046 -> 0.041 and
+    # p95 0.30 -> 0.25, orbit's about the same, small-fast's median 0.045 -> 0.038 (its
+    # p95, the 4th worst of 65 corners, 0.28 -> 0.49); a fifth more time per image. A
+    # share beyond 0.45 read the small trough's corners worse (9 of 64 beyond 0.3 px at
+    # 0.8, against 3).
+    long_reach_px: float = 250.0
     long_share: float = 0.45
-    long_samples: int = 20
+    long_samples: int = 30
 
 
 @dataclass(frozen=True)
@@ -126,9 +141,10 @@ class CornerMeasurements:
     shift_px : (N,) ndarray
         Distance from the prediction.
     edge_support : (N, 2) ndarray
-        Share of each edge's profiles that show it (contrast enough, on the fitted line, a
-        gap's as a line: detect.subpixel.EdgeOffsets.shaped): evidence that the edge
-        is there even where the corner is not measured.
+        Share of each edge's profiles that show it as its kind (on the fitted line, with
+        contrast enough: a gap's as a line, a step's between its levels,
+        detect.subpixel.EdgeOffsets.shown_contrast): evidence that the edge is there even
+        where the corner is not measured.
     """
 
     uv_px: np.ndarray
@@ -203,8 +219,8 @@ def measure_edges(
     narrow = (gaps >= 0.5) & (gaps <= config.narrow_gap_max_px)
     offset = np.zeros(len(gaps))
     contrast = np.zeros(len(gaps))
+    shown = np.zeros(len(gaps))
     valid = np.zeros(len(gaps), bool)
-    shaped = np.zeros(len(gaps), bool)
     reach = search_px + config.line_margin_px + 4.0
     lut = linear_lut(fit_config.gamma)
     if narrow.any():
@@ -212,7 +228,7 @@ def measure_edges(
         prof = _strip_mean(sample_profiles, image, centres[narrow], normals[narrow], s)
         res = measure_gap_lines(prof, s, gaps[narrow], search_px, config)
         offset[narrow], contrast[narrow], valid[narrow] = res.offset_px, res.contrast, res.valid
-        shaped[narrow] = res.shaped
+        shown[narrow] = res.shown()
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
             # A gap lit between its two facets' levels (a staircase: sunlit ground or the
@@ -247,9 +263,9 @@ def measure_edges(
     if step.any():
         s = np.arange(-reach, reach + 1e-9, config.step_px)
         prof = _strip_mean(sample_profiles, image, centres[step], normals[step], s)
-        res = measure_steps(prof, s, search_px, config)
+        res = measure_steps(prof, s, search_px, config, gaps[step])
         offset[step], contrast[step], valid[step] = res.offset_px, res.contrast, res.valid
-        shaped[step] = res.shaped
+        shown[step] = res.shown()
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
             g = gaps[step]
@@ -286,9 +302,8 @@ def measure_edges(
                     valid[step] = valid_step
             offset[step] = np.where(ok, edges, res.offset_px)
     return EdgeOffsets(
-        offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape),
-        shaped.reshape(shape),
-    )  # fmt: skip
+        offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape), shown.reshape(shape)
+    )
 
 
 def _opposite_gradients(
@@ -400,8 +415,8 @@ def _fit_edges(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Fit ``offset = a + b t`` robustly per edge; shapes (E, K) in, (E,) out.
 
-    Returns a, b, RMS residual, inlier count, the standard error of a, and which samples
-    are inliers (E, K).
+    Returns a, b, RMS residual, inlier count and the standard error of a, and which
+    profiles are the inliers (E, K).
     """
     use = ok.copy()
     a = np.zeros(len(t))
@@ -481,9 +496,8 @@ def refine_corners(
     )
     a, b, rms, n_in, sigma_a = (x.reshape(n, 2) for x in (a, b, rms, n_in, sigma_a))
     share = n_in / k
-    # The edge as the ids see it: only where it shows with its kind's shape (a rim's
-    # step is no gap, a gap's line no step).
-    shown = (inlier & meas.shaped.reshape(2 * n, k)).sum(axis=1).reshape(n, 2) / k
+    # The profiles on the line that show the edge as the kind predicted.
+    shown = inlier.reshape(n, 2, k) & (meas.shown() >= config.min_contrast_sigma * noise_sigma)
     edge_ok = (n_in >= config.min_inliers) & (share >= config.min_inlier_share)
 
     normal = query.edge_normal[:, :, 0, :]  # (N, 2, 2) at the sample nearest the corner
@@ -498,6 +512,7 @@ def refine_corners(
     alpha = np.zeros(n)
     alpha[well] = np.linalg.solve(mat[well], rhs[well][..., None])[:, 0, 0]
     uv = point[:, 0] + alpha[:, None] * direction[:, 0]
+    edge_ok &= (config.max_residual_px <= 0) | (rms <= config.max_residual_px)
     found = edge_ok.all(axis=1) & well & np.isfinite(uv).all(axis=1)
     uv = np.where(found[:, None], uv, query.uv_px)
     sin_angle = np.abs(det) / np.maximum(
@@ -515,5 +530,5 @@ def refine_corners(
         inlier_share=share.min(axis=1),
         contrast_sigma=med_contrast / max(noise_sigma, 1e-9),
         shift_px=np.linalg.norm(uv - query.uv_px, axis=1),
-        edge_support=shown,
+        edge_support=shown.sum(axis=-1) / k,
     )

@@ -13,7 +13,15 @@ import pytest
 from scipy.special import erf
 
 from detect.confidence import corner_confidence, facet_agreement_px
-from detect.corners import CornerMeasurements, _clear_reach_px, _nanmedian_rows, better_reading
+from detect.corners import (
+    CornerConfig,
+    CornerMeasurements,
+    CornerQuery,
+    _clear_reach_px,
+    _nanmedian_rows,
+    better_reading,
+    refine_corners,
+)
 from detect.edge_fit import (
     EdgeFitConfig,
     _Step,
@@ -75,12 +83,15 @@ def test_a_line_is_no_step_and_a_step_no_line(noise):
     noisy = [p + rng.normal(0.0, noise * 255, p.shape) for p in (line, bright, step, stair)]
     line, bright, step, stair = noisy
     widths = np.full(len(edge), gap)
-    assert measure_gap_lines(line, s, widths, 4.0, config).shaped.mean() > 0.95
-    assert measure_gap_lines(bright, s, widths, 4.0, config).shaped.mean() > 0.95
-    assert measure_gap_lines(step, s, widths, 4.0, config).shaped.mean() < 0.05
-    assert measure_gap_lines(stair, s, widths, 4.0, config).shaped.mean() < 0.05
-    assert measure_steps(step, s, 4.0, config).shaped.mean() > 0.95
-    assert measure_steps(line, s, 4.0, config).shaped.mean() < 0.05
+
+    def gap_shows(profiles):
+        return (measure_gap_lines(profiles, s, widths, 4.0, config).shown() > 0).mean()
+
+    assert gap_shows(line) > 0.95 and gap_shows(bright) > 0.95
+    assert gap_shows(step) < 0.05 and gap_shows(stair) < 0.05
+    # A step's height between its levels: the step's own (120), none on a line's flank.
+    assert np.median(measure_steps(step, s, 4.0, config).shown()) > 100
+    assert np.median(measure_steps(line, s, 4.0, config).shown()) < 20
     # The shape is a word on the ids only: the edges are found as before.
     assert measure_gap_lines(step, s, widths, 4.0, config).valid.mean() > 0.95
 
@@ -349,6 +360,60 @@ def test_contour_corner_of_the_facet_in_its_quadrant(angle_deg):
     noisy, _ = _facets_image(angle_deg, 12.0)
     uv_noisy, found = contour_corners(noisy, start[None], into, np.array([40.0]))
     assert found[0] and 0.3 < np.linalg.norm(uv_noisy[0] - true_uv) < 3.0
+
+
+def _corner_query(corner_uv_px: np.ndarray, gap_px: float, k: int = 10) -> CornerQuery:
+    """Give the query of an axis-aligned corner whose facet lies towards +u and +v."""
+    t = np.linspace(3.0, 60.0, k)
+    along = [corner_uv_px + t[:, None] * np.array(d) for d in ((0.0, 1.0), (1.0, 0.0))]
+    normal = [np.tile(n, (k, 1)) for n in ((-1.0, 0.0), (0.0, -1.0))]
+    return CornerQuery(
+        corner_uv_px[None], np.stack(along)[None], np.stack(normal)[None],
+        np.stack([t, t])[None], np.full((1, 2, k), gap_px),
+    )  # fmt: skip
+
+
+def test_edges_that_scatter_off_their_line_give_no_corner():
+    # Noise the image's noise estimate misses (JPEG hides it from neighbour differences:
+    # 3 grey levels estimated on et150-hard, about twice that there) passes the contrast
+    # test, and a window 8 px wide then finds "edges" in plain mirror: their profiles
+    # scatter by pixels about any line, and everything is an inlier of its robust scale.
+    uncapped = replace(CornerConfig(), max_residual_px=0.0)
+    for seed in range(4):
+        image, true_uv = _facets_image(0.0, 20.0, seed)
+        on_corner = _corner_query(true_uv + np.array([3.0, -2.0]), 4.0)
+        in_mirror = _corner_query(true_uv + np.array([25.0, 25.0]), 4.0)
+        found = refine_corners(image, on_corner, 8.0, 6.0)
+        assert found.found[0] and np.linalg.norm(found.uv_px[0] - true_uv) < 0.3
+        assert found.residual_px[0] < 0.5
+        loose = refine_corners(image, in_mirror, 8.0, 6.0, uncapped)
+        assert loose.found[0] and loose.residual_px[0] > 2.0
+        assert not refine_corners(image, in_mirror, 8.0, 6.0).found[0]
+
+
+def test_a_thin_gap_line_shows_no_step_height():
+    # A grid a column off predicts the module's outer steps where the real grid has a 2 px
+    # gap between two facets alike: single samples 2.5 px either side of the line's flank
+    # read half its depth as a step's height; the levels either side clear of the blur
+    # read none, and the edge does not show. A real step shows its height both ways.
+    s = np.arange(-9.0, 9.0 + 1e-9, 0.25)
+    blur = 1.2
+
+    def edge(at: float) -> np.ndarray:
+        return 0.5 * (1.0 + erf((s - at) / (np.sqrt(2.0) * blur)))
+
+    line = 200.0 - 140.0 * (edge(0.0) - edge(2.0))
+    step = 200.0 - 140.0 * edge(0.0)
+    profiles = np.stack([line, step])
+    single = measure_steps(profiles, s, 2.5, ProfileConfig(step_level_far_px=0.0))
+    levels = measure_steps(profiles, s, 2.5, ProfileConfig())
+    np.testing.assert_array_equal(single.shown(), single.contrast)
+    assert single.contrast[0] > 50.0
+    assert levels.shown()[0] < 5.0
+    assert 125.0 < levels.shown()[1] <= single.shown()[1] < 141.0
+    # Where the edge lies, and the contrast its measurement is judged by, stay as they were.
+    np.testing.assert_array_equal(levels.contrast, single.contrast)
+    np.testing.assert_array_equal(levels.offset_px, single.offset_px)
 
 
 def test_contour_corner_not_found_off_the_facet():
