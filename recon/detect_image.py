@@ -12,8 +12,9 @@ Pipeline (reference study, with the prediction method as the main path):
    then measure each corner from its facet's two edges at full resolution and refit, in
    windows of 8 and 2.5 px; only the last pass fits edge models (detect.edge_fit);
 3. with a drone prior, the column offset: the grid relabelled by whole columns, each
-   labelling scored by the facet edges it explains (recon.column_check); ambiguous images
-   are dropped;
+   labelling scored by the facet edges it explains (recon.column_check), from the pose of
+   the last pass read without its long stretch (that is read once, for the labelling
+   kept); ambiguous images are dropped;
 4. acceptance (enough corners agree with the pose, RMS bounded) and a calibrated
    confidence per corner (detect.confidence); corners far from the pose's reprojection
    are reported missing, never moved there; those and the corners not found get a second
@@ -175,11 +176,21 @@ class _Tied:
     alternatives: tuple[Observations, ...]
 
 
-def _fine(
+@dataclass(frozen=True)
+class _Start:
+    """Where the reported measuring pass starts: the pose after the passes before it, and
+    what that pose predicts when a pass already has it (None: not yet)."""
+
+    pose: Rigid3
+    pred: Prediction | None
+
+
+def _start(
     grey: GreyImage, camera: Camera, design: TroughDesign, pose: Rigid3, noise: float,
     config: DetectConfig,
-) -> tuple[Rigid3, Prediction, CornerMeasurements] | str:  # fmt: skip
-    """Give the pose and corners after the measuring passes, or why there are none."""
+) -> _Start | str:  # fmt: skip
+    """Give the pose after the contour pass and the measuring passes but the last (quick:
+    centroids only), or why there is none."""
     pred = None  # what ``pose`` predicts, when the contour pass kept it as it was
     if config.contour_pass:
         # The study's corner finding first: from contours in regions sized from the
@@ -200,21 +211,57 @@ def _fine(
             pose = result.pose
         else:
             pred = result.pred
-    result = None
-    for i, search in enumerate(config.search_px):
-        # Only the last pass, whose corners are reported, fits edge models (costly).
-        last = i == len(config.search_px) - 1
-        corners = config.corners if last else quick(config.corners)
+    if not config.search_px:
+        return "no measuring pass configured"
+    for search in config.search_px[:-1]:
         result = measure_pass(
-            grey.full, camera, design, pose, search, noise, corners, config.predict,
-            config.huber_px, pred,
+            grey.full, camera, design, pose, search, noise, quick(config.corners),
+            config.predict, config.huber_px, pred,
         )  # fmt: skip
         if result.pose is None:
-            return "no trough found: too few corners for a pose"
+            return _NO_POSE
         pose, pred = result.pose, None
-    if result is None:
-        return "no measuring pass configured"
-    return pose, result.pred, result.meas
+    return _Start(pose, pred)
+
+
+_NO_POSE = "no trough found: too few corners for a pose"
+
+
+def _last_pass(
+    grey: GreyImage, camera: Camera, design: TroughDesign, start: _Start, noise: float,
+    config: DetectConfig, corners: CornerConfig, short: CornerMeasurements | None = None,
+) -> tuple[Rigid3, Prediction, CornerMeasurements] | str:  # fmt: skip
+    """Give the pose and corners of the last measuring pass from ``start``, its corners
+    read with ``corners`` (``short``: as they read them without the long stretch, when
+    known), or why there are none."""
+    result = measure_pass(
+        grey.full, camera, design, start.pose, config.search_px[-1], noise, corners,
+        config.predict, config.huber_px, start.pred, short,
+    )  # fmt: skip
+    if result.pose is None:
+        return _NO_POSE
+    return result.pose, result.pred, result.meas
+
+
+def _report(
+    grey: GreyImage, camera: Camera, design: TroughDesign, start: _Start, noise: float,
+    config: DetectConfig, short: CornerMeasurements | None = None,
+) -> tuple[Rigid3, Prediction, CornerMeasurements] | str:  # fmt: skip
+    """Give the reported pass's pose and corners from ``start``: edge models fitted, the
+    long stretch read (costly: only the last pass reads them); ``short`` as
+    :func:`_last_pass`'s."""
+    return _last_pass(grey, camera, design, start, noise, config, config.corners, short)
+
+
+def _fine(
+    grey: GreyImage, camera: Camera, design: TroughDesign, pose: Rigid3, noise: float,
+    config: DetectConfig,
+) -> tuple[Rigid3, Prediction, CornerMeasurements] | str:  # fmt: skip
+    """Give the pose and corners after the measuring passes, or why there are none."""
+    start = _start(grey, camera, design, pose, noise, config)
+    if isinstance(start, str):
+        return start
+    return _report(grey, camera, design, start, noise, config)
 
 
 def _put(
@@ -319,21 +366,44 @@ def _from_prior(
     # A coarse pose a column off leaves a column of predictions on the ground, and a small
     # trough may then have too few corners left for a pose: try the neighbours too.
     pitch = column_pitch_m(design)
-    fine: tuple[Rigid3, Prediction, CornerMeasurements] | str = "no start"
+    start: _Start | str = "no start"
+    short_stretch = replace(config.corners, long_reach_px=0.0)
+    probe: tuple[Rigid3, Prediction, CornerMeasurements] | str = "no start"
     for k in (0, -1, 1) if pitch > 0 else (0,):
-        fine = _fine(grey, camera, design, shifted(coarse.pose, k, pitch), noise, config)
-        if not isinstance(fine, str):
+        start = _start(grey, camera, design, shifted(coarse.pose, k, pitch), noise, config)
+        if isinstance(start, str):
+            continue
+        # The column test needs a good pose (its scores follow it: from centroids alone,
+        # et150-lawnmower's view 15 tied), not the reported corners: the last pass
+        # without the long stretch gives it. The long stretch, twice the cost of the rest,
+        # is read once, for the labelling the test keeps.
+        probe = _last_pass(grey, camera, design, start, noise, config, short_stretch)
+        if not isinstance(probe, str):
             break
-    if isinstance(fine, str):
-        return fine
+    if isinstance(start, str):
+        return start
+    if isinstance(probe, str):
+        return probe
+    # The reported pass starts where the probe did, and takes its prediction.
+    start = replace(start, pred=probe[1])
     # Labellings are scored on whole edges: an edge cut by the border shows less of itself
     # under one labelling than another by where the border falls, not by the ids.
     whole_edges = replace(config.predict, border_edge_min_px=0.0)
     verdict = column_verdict(
-        grey.full, camera, design, fine[0], prior, config.prior_sigma_m, noise, config.columns,
+        grey.full, camera, design, probe[0], prior, config.prior_sigma_m, noise, config.columns,
         whole_edges, quick(config.corners),
     )  # fmt: skip
     if verdict.ambiguous and verdict.tied_offsets_m:
+        # The tied labellings are measured from the labelling already measured (no
+        # move), its long stretch read as a verdict that keeps it would; where that one is
+        # not tied, only the probe's pose is asked for (to move from).
+        fine = (
+            _report(grey, camera, design, start, noise, config, probe[2])
+            if 0.0 in verdict.tied_offsets_m
+            else probe
+        )
+        if isinstance(fine, str):
+            return fine
         return _Tied(
             verdict.message,
             _tied_alternatives(
@@ -344,9 +414,9 @@ def _from_prior(
         return verdict.message
     if verdict.offset_m != 0.0:
         log.debug("%s: grid moved by %d columns", name, verdict.shift)
-        moved = moved_along_y(fine[0], verdict.offset_m)
-        fine = _fine(grey, camera, design, moved, noise, config)
-    return fine
+        moved = moved_along_y(probe[0], verdict.offset_m)
+        return _fine(grey, camera, design, moved, noise, config)
+    return _report(grey, camera, design, start, noise, config, probe[2])
 
 
 def _tied_alternatives(

@@ -115,17 +115,21 @@ def _long_stretch(
 def measure_pass(
     image: np.ndarray, camera: Camera, design: TroughDesign, pose: Rigid3, search_px: float,
     noise: float, corners: CornerConfig, predict_config: PredictConfig, huber_px: float,
-    pred: Prediction | None = None,
+    pred: Prediction | None = None, short: CornerMeasurements | None = None,
 ) -> Pass:  # fmt: skip
     """Give the corners predicted from ``pose``, measured in ``search_px`` windows of the
     full-resolution ``image`` (H, W), and the pose refitted to them (robust PnP).
 
     ``pred``, when given, is what ``pose`` predicts with ``predict_config`` (a pass before
-    that kept its starting pose has it).
+    that kept its starting pose has it); ``short``, its corners as ``corners`` read them
+    but without the long stretch (a pass from the same pose that stopped there has them:
+    only the long stretch is read then).
     """
     if pred is None:
         pred = predict(camera, design, pose, predict_config)
-    meas = refine_corners(image, pred.query, search_px, noise, corners)
+    meas = short
+    if meas is None:
+        meas = refine_corners(image, pred.query, search_px, noise, corners)
     if corners.long_reach_px > 0:
         meas = _long_stretch(
             image, camera, design, pose, pred, meas, search_px, noise, corners, predict_config

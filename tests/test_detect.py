@@ -207,17 +207,18 @@ def test_tied_labellings_stop_being_measured_once_one_fails(even_collector_view,
     calls = {"fine": 0}
     real_fine = detect_module._fine
 
-    def failing_second(*args, **kwargs):
+    def failing_first(*args, **kwargs):
         calls["fine"] += 1
-        return "no trough found" if calls["fine"] == 2 else real_fine(*args, **kwargs)
+        return "no trough found" if calls["fine"] == 1 else real_fine(*args, **kwargs)
 
-    monkeypatch.setattr(detect_module, "_fine", failing_second)
+    monkeypatch.setattr(detect_module, "_fine", failing_first)
     result = detect_image(
         grey, "view 0", scene.camera, scene.design, scene.cam_from_world[0], config
     )
-    # The first _fine is the measured labelling; the second (the first moved one) fails.
+    # The measured labelling comes from the passes the column test's pose came from; the
+    # first _fine is the first moved labelling, and fails.
     assert "ambiguous" in result.skipped
-    assert len(result.alternatives) == 11 and calls["fine"] == 2
+    assert len(result.alternatives) == 11 and calls["fine"] == 1
     assert len(result.alternatives[0]) > 0
     assert all(len(a) == 0 for a in result.alternatives[1:])
 
