@@ -243,10 +243,47 @@ def _step_value(off: np.ndarray, sigma: np.ndarray, w: np.ndarray) -> np.ndarray
     return phi
 
 
-def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Give x (M, P) with a x = b for symmetric positive definite ``a`` (M, P, P), P of 2
-    or 3, and ``b`` (M, P), by Cholesky written out: a tenth of np.linalg.solve's cost
-    on these small systems, the same to 1e-15."""
+def solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Give x with a x = b for symmetric positive definite ``a`` (M, P, P) of a few
+    unknowns, and ``b`` (M, P) or (M, P, K), by Cholesky written out: a tenth of
+    np.linalg.solve's cost on such small systems, the same to 1e-15 where they are well
+    conditioned (both are at the rounding times the condition number otherwise)."""
+    p = a.shape[-1]
+    if b.ndim == 2 and p in (2, 3):
+        return _solve_spd_small(a, b)
+    # The lower factor column by column, each entry's sum taken in order of k (as
+    # :func:`_solve_spd_small` writes it out).
+    low: dict[tuple[int, int], np.ndarray] = {}
+    for j in range(p):
+        d = a[:, j, j]
+        for k in range(j):
+            d = d - low[j, k] * low[j, k]
+        low[j, j] = np.sqrt(d)
+        for i in range(j + 1, p):
+            e = a[:, i, j]
+            for k in range(j):
+                e = e - low[i, k] * low[j, k]
+            low[i, j] = e / low[j, j]
+    if b.ndim == 3:  # K right-hand sides at once
+        low = {key: v[:, None] for key, v in low.items()}
+    z: list[np.ndarray] = []
+    for i in range(p):
+        e = b[:, i]
+        for k in range(i):
+            e = e - low[i, k] * z[k]
+        z.append(e / low[i, i])
+    x: dict[int, np.ndarray] = {}
+    for i in reversed(range(p)):
+        e = z[i]
+        for k in range(i + 1, p):
+            e = e - low[k, i] * x[k]
+        x[i] = e / low[i, i]
+    return np.stack([x[i] for i in range(p)], axis=1)
+
+
+def _solve_spd_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Give :func:`solve_spd`'s x for 2 or 3 unknowns and one right-hand side (the edge
+    fits' systems), written out by hand: its dozens of calls cost less so."""
     if a.shape[-1] == 2:
         l00 = np.sqrt(a[:, 0, 0])
         l10 = a[:, 1, 0] / l00
@@ -264,6 +301,23 @@ def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     x2 = (b[:, 2] - l20 * z0 - l21 * z1) / l22 / l22
     x1 = (z1 - l21 * x2) / l11
     return np.stack([(z0 - l10 * x1 - l20 * x2) / l00, x1, x2], axis=1)
+
+
+_solve_spd = solve_spd  # the fits' own name for it
+
+
+def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Give :func:`solve_spd`'s x for many systems, np.linalg.solve's for a few (below
+    ``_SPD_MIN_ROWS``, where its one call costs less than the written-out factor's
+    dozens), ``b`` (M, P) or (M, P, K)."""
+    if len(a) >= _SPD_MIN_ROWS:
+        return solve_spd(a, b)
+    if b.ndim == 2:
+        return np.linalg.solve(a, b[..., None])[..., 0]
+    return np.linalg.solve(a, b)
+
+
+_SPD_MIN_ROWS = 160  # systems of 3 or 4 unknowns: about where the two cost the same
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:

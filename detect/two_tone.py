@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import erf
 
+from detect.edge_fit import solve_small
+
 
 @dataclass(frozen=True)
 class TwoToneConfig:
@@ -127,7 +129,7 @@ def _model(
     normal = basis @ basis_t
     normal += 1e-9 * np.eye(n_edges + 1)
     yw = y * w
-    levels = np.linalg.solve(normal, basis @ yw[:, :, None])  # (M, E + 1, 1)
+    levels = solve_small(normal, basis @ yw[:, :, None])  # (M, E + 1, 1)
     res = (levels.transpose(0, 2, 1) @ basis)[:, 0, :]
     res -= yw
     levels = levels[:, :, 0]
@@ -147,7 +149,7 @@ def _model(
     np.sum(pdf, axis=1, out=jac[:, n_edges])
     jac[:, n_edges] *= -np.sqrt(2.0)
     jac *= w[:, None, :]
-    coef = np.linalg.solve(normal, basis @ jac.transpose(0, 2, 1))  # (M, E + 1, E + 1)
+    coef = solve_small(normal, basis @ jac.transpose(0, 2, 1))  # (M, E + 1, E + 1)
     jac -= coef.transpose(0, 2, 1) @ basis
     return res, levels, (jac @ jac.transpose(0, 2, 1), (jac @ res[:, :, None])[:, :, 0])
 
@@ -171,7 +173,7 @@ def fit_steps(
         # (diag I + 1e-12 I) added to the whole matrix, without its products by zero).
         a = jtj.copy()
         a[:, diag, diag] += damping[:, None] * (jtj[:, diag, diag] + 1e-12)
-        delta = -np.linalg.solve(a, jtr[..., None])[..., 0]
+        delta = -solve_small(a, jtr)
         trial = theta + np.clip(delta, -0.5, 0.5)
         # The edges kept in order: the last not before the first, the others between.
         trial[:, n - 2] = np.maximum(trial[:, n - 2], trial[:, 0])
