@@ -180,18 +180,18 @@ def _sample_linear_rows(
 class _Step:
     """A blurred unit step at the samples (M, W): its value and the normal density there
     (both weighted), the standardised distance ``u = (s - centre) / sigma`` and its
-    Taylor series' terms."""
+    square."""
 
     phi: np.ndarray
     pdf: np.ndarray
     u: np.ndarray
-    terms: tuple[np.ndarray, np.ndarray, np.ndarray]
+    u2: np.ndarray
 
     @classmethod
     def at(cls, s: np.ndarray, centre: np.ndarray, sigma: np.ndarray, w: np.ndarray) -> _Step:
         """Give the step at ``centre`` (M, 1) of blur ``sigma`` (M, 1) at ``s`` (M, W),
         times the samples' weights ``w`` (M, W, 0 or 1), its value and density both: the
-        moved steps of :meth:`shifted` are then weighted too."""
+        moved steps of :meth:`moved` and :meth:`blurred` are then weighted too."""
         # The same operations in the same order as u = (s - centre) / sigma and so on,
         # but in place: on these blocks the temporaries cost a third as much as erf and
         # exp themselves.
@@ -199,35 +199,46 @@ class _Step:
         phi = _step_value(u, sigma, w)
         u /= sigma
         u2 = u * u
-        t1 = 0.5 * u
-        t2 = u2 - 1.0
-        t2 /= 6.0
-        t3 = u2 - 3.0
-        t3 *= u
-        t3 /= 24.0
-        pdf = np.multiply(u2, -0.5, out=u2)
+        pdf = np.multiply(u2, -0.5)
         np.exp(pdf, out=pdf)
         pdf *= 1.0 / np.sqrt(2.0 * np.pi)
         pdf *= w
-        return cls(phi, pdf, u, (t1, t2, t3))
+        return cls(phi, pdf, u, u2)
 
-    def shifted(self, a: np.ndarray) -> np.ndarray:
-        """Give the step at ``u - a`` for small ``a`` ((M, 1) or (M, W), below 0.06).
+    def moved(self, a: np.ndarray) -> np.ndarray:
+        """Give the step at ``u - a``, its centre moved by ``a`` (M, 1) blurs (below 0.06).
 
-        The fit's finite differences move an edge or the blur by 1e-3; a Taylor series
-        to fourth order gives the moved step to 1e-13 for the blurs a fit keeps (0.2 px
-        and more; 3e-12 at 0.05 px) at a fraction of erf's cost, so the differences are
-        those of erf itself (tests/test_detect_units.py).
+        The fit's finite differences move an edge by 1e-3 px: a Taylor series to fourth
+        order gives the moved step to 1e-13 for the blurs a fit keeps (0.2 px and more;
+        3e-12 at 0.05 px) at a fraction of erf's cost, so the differences are those of
+        erf itself (tests/test_detect_units.py). With phi' = pdf, pdf' = -u pdf:
+        phi(u - a) = phi - pdf (c0 + c1 u + c2 u^2 + c3 u^3), the c's of ``a`` alone.
         """
-        t1, t2, t3 = self.terms
-        # phi(u - a) = phi - a pdf (1 + a (t1 + a (t2 + a t3))), in place.
-        out = t3 * a
-        out += t2
-        out *= a
-        out += t1
-        out *= a
-        out += 1.0
-        out *= a
+        a2 = a * a
+        a3 = a2 * a
+        a4 = a3 * a
+        out = (a4 / 24.0) * self.u
+        out += a3 / 6.0
+        out *= self.u
+        out += a2 / 2.0 - a4 / 8.0
+        out *= self.u
+        out += a - a3 / 6.0
+        out *= self.pdf
+        return np.subtract(self.phi, out, out=out)
+
+    def blurred(self, shrink: float) -> np.ndarray:
+        """Give the step at ``u (1 - shrink)``, its blur grown by 1 / (1 - shrink) (the
+        fit's finite difference in log blur, 1e-3), by the same series in the move
+        ``a = u shrink``: phi - pdf u (k0 + k1 u^2 + k2 u^4 + k3 u^6), the k's of
+        ``shrink`` alone (to 1e-13 as :meth:`moved`, where the density is not nil)."""
+        k = shrink
+        out = (k**4 / 24.0) * self.u2
+        out += k**3 / 6.0 - k**4 / 8.0
+        out *= self.u2
+        out += k**2 / 2.0 - k**3 / 6.0
+        out *= self.u2
+        out += k
+        out *= self.u
         out *= self.pdf
         return np.subtract(self.phi, out, out=out)
 
@@ -443,16 +454,16 @@ def _residuals(
     # near one: their sums are taken once.
     a_edge = step / sigma
     shrink = 1.0 - np.exp(-step)
-    far_moved = far.shifted(a_edge) if two else None
+    far_moved = far.moved(a_edge) if two else None
     far_moved_sums = _step_sums(data, far_moved) if two else None
     bases = [
         (near.phi, far.phi if two else None, near_sums, far_sums),
-        (near.shifted(a_edge), far_moved, None, far_moved_sums),
+        (near.moved(a_edge), far_moved, None, far_moved_sums),
     ]
     if two:
         bases.append((near.phi, far_moved, near_sums, far_moved_sums))
-    far_blurred = far.shifted(far.u * shrink) if two else None
-    bases.append((near.shifted(near.u * shrink), far_blurred, None, None))
+    far_blurred = far.blurred(shrink) if two else None
+    bases.append((near.blurred(shrink), far_blurred, None, None))
     # The levels of all of them in one solve: row by row the same arithmetic as one
     # solve each, with a quarter of the calls.
     systems = [_level_system(data, *basis) for basis in bases]

@@ -144,9 +144,9 @@ def test_moved_step_from_its_series_equals_erf():
         centre, sig = np.array([[0.37]]), np.array([[sigma]])
         step = _Step.at(s, centre, sig, np.ones_like(s))
         moved_edge = _Step.at(s, centre + 1e-3, sig, np.ones_like(s)).phi
-        assert np.abs(step.shifted(1e-3 / sig) - moved_edge).max() < tol
+        assert np.abs(step.moved(1e-3 / sig) - moved_edge).max() < tol
         moved_blur = _Step.at(s, centre, sig * np.exp(1e-3), np.ones_like(s)).phi
-        assert np.abs(step.shifted(step.u * (1.0 - np.exp(-1e-3))) - moved_blur).max() < tol
+        assert np.abs(step.blurred(1.0 - np.exp(-1e-3)) - moved_blur).max() < tol
 
 
 def test_fit_from_window_samples_equals_fit_from_whole_profiles():
