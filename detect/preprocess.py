@@ -205,7 +205,7 @@ def edge_distance_map(
     along = dot / norms < -np.cos(2.0 * np.radians(along_tol_deg))
     out = np.empty((2, *reduced.shape), np.float32)
     for k, mine in enumerate((along, ~along)):
-        out[k] = _capped_distance(reduced.shape, row[mine], col[mine], cap_px)
+        _capped_distance(reduced.shape, row[mine], col[mine], cap_px, out[k])
     return out
 
 
@@ -235,10 +235,11 @@ def _structure_tensor_at(
 
 
 def _capped_distance(
-    shape: tuple[int, int], row: np.ndarray, col: np.ndarray, cap_px: float
-) -> np.ndarray:
+    shape: tuple[int, int], row: np.ndarray, col: np.ndarray, cap_px: float,
+    out: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
     """Give the distance (px, float32, capped at ``cap_px``) from every pixel of a picture
-    of ``shape`` to the nearest of the pixels ``row``, ``col`` (N,).
+    of ``shape`` to the nearest of the pixels ``row``, ``col`` (N,); in ``out`` when given.
 
     On the whole picture: on a crop about the pixels, distanceTransform's sums round
     differently in the last bit.
@@ -246,7 +247,8 @@ def _capped_distance(
     # distanceTransform measures to the nearest zero pixel.
     free = np.ones(shape, np.uint8)
     free[row, col] = 0
-    return np.minimum(cv2.distanceTransform(free, cv2.DIST_L2, 3), np.float32(cap_px))
+    dist = cv2.distanceTransform(free, cv2.DIST_L2, 3)
+    return np.minimum(dist, np.float32(cap_px), out=out)
 
 
 def _nonzero(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
