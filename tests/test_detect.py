@@ -74,6 +74,35 @@ def test_column_check_undoes_a_whole_column_shift(tmp_path, columns):
     assert all(true_score > v for k, v in verdict.scores.items() if k != -columns)
 
 
+def test_the_long_stretch_is_read_once_for_the_labelling_kept(tmp_path, monkeypatch):
+    # A coarse pose a column off: the column test moves the grid, and only the labelling
+    # it keeps is read with the long stretch (the test's own pose comes without it).
+    import recon.detect_image as detect_module
+    import recon.measure_pass as measure_pass_module
+    from recon.coarse_pose import CoarsePose
+
+    scene = small_scene()
+    truth = scene.cam_from_world[0]
+    off = shifted(truth, 1, column_pitch_m(scene.design))
+    monkeypatch.setattr(detect_module, "coarse_pose", lambda *args: CoarsePose(off, 0.0))
+    real = measure_pass_module._long_stretch
+    starts = []
+
+    def counted(image, camera, design, pose, *args):
+        starts.append(pose)
+        return real(image, camera, design, pose, *args)
+
+    monkeypatch.setattr(measure_pass_module, "_long_stretch", counted)
+    path = tmp_path / scene.image_names[0]
+    path.write_bytes(render_image(scene, 0))
+    result = detect_image(path, path.name, scene.camera, scene.design, truth, config_for(scene))
+    assert not result.skipped, result.skipped
+    assert score(scene, 0, result.observations)["wrong"] == 0
+    assert len(starts) == 1
+    # ... from the moved labelling: its start draws the grid where the truth does.
+    assert np.linalg.norm(starts[0].centre() - truth.centre()) < 0.1
+
+
 def _collector_view(folder: Path, gap_m: float):
     """Give a collector of five small modules ``gap_m`` apart, its view 0 (grey) and the
     layout's repeat: the view shows columns 5 to 9, neither end of the collector."""
