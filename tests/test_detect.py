@@ -74,6 +74,35 @@ def test_column_check_undoes_a_whole_column_shift(tmp_path, columns):
     assert all(true_score > v for k, v in verdict.scores.items() if k != -columns)
 
 
+def test_the_long_stretch_is_read_once_for_the_labelling_kept(tmp_path, monkeypatch):
+    # A coarse pose a column off: the column test moves the grid, and only the labelling
+    # it keeps is read with the long stretch (the test's own pose comes without it).
+    import recon.detect_image as detect_module
+    import recon.measure_pass as measure_pass_module
+    from recon.coarse_pose import CoarsePose
+
+    scene = small_scene()
+    truth = scene.cam_from_world[0]
+    off = shifted(truth, 1, column_pitch_m(scene.design))
+    monkeypatch.setattr(detect_module, "coarse_pose", lambda *args: CoarsePose(off, 0.0))
+    real = measure_pass_module._long_stretch
+    starts = []
+
+    def counted(image, camera, design, pose, *args):
+        starts.append(pose)
+        return real(image, camera, design, pose, *args)
+
+    monkeypatch.setattr(measure_pass_module, "_long_stretch", counted)
+    path = tmp_path / scene.image_names[0]
+    path.write_bytes(render_image(scene, 0))
+    result = detect_image(path, path.name, scene.camera, scene.design, truth, config_for(scene))
+    assert not result.skipped, result.skipped
+    assert score(scene, 0, result.observations)["wrong"] == 0
+    assert len(starts) == 1
+    # ... from the moved labelling: its start draws the grid where the truth does.
+    assert np.linalg.norm(starts[0].centre() - truth.centre()) < 0.1
+
+
 def _collector_view(folder: Path, gap_m: float):
     """Give a collector of five small modules ``gap_m`` apart, its view 0 (grey) and the
     layout's repeat: the view shows columns 5 to 9, neither end of the collector."""
@@ -207,17 +236,18 @@ def test_tied_labellings_stop_being_measured_once_one_fails(even_collector_view,
     calls = {"fine": 0}
     real_fine = detect_module._fine
 
-    def failing_second(*args, **kwargs):
+    def failing_first(*args, **kwargs):
         calls["fine"] += 1
-        return "no trough found" if calls["fine"] == 2 else real_fine(*args, **kwargs)
+        return "no trough found" if calls["fine"] == 1 else real_fine(*args, **kwargs)
 
-    monkeypatch.setattr(detect_module, "_fine", failing_second)
+    monkeypatch.setattr(detect_module, "_fine", failing_first)
     result = detect_image(
         grey, "view 0", scene.camera, scene.design, scene.cam_from_world[0], config
     )
-    # The first _fine is the measured labelling; the second (the first moved one) fails.
+    # The measured labelling comes from the passes the column test's pose came from; the
+    # first _fine is the first moved labelling, and fails.
     assert "ambiguous" in result.skipped
-    assert len(result.alternatives) == 11 and calls["fine"] == 2
+    assert len(result.alternatives) == 11 and calls["fine"] == 1
     assert len(result.alternatives[0]) > 0
     assert all(len(a) == 0 for a in result.alternatives[1:])
 
