@@ -83,6 +83,9 @@ class DetectConfig:
     columns: ColumnConfig = field(default_factory=ColumnConfig)
     min_confidence: float = 0.2  # corners below (95 % of them beyond 0.5 px) are not reported
     max_agreement_px: float = 1.5  # farther from the PnP reprojection: reported missing
+    # A start whose last pass finds fewer of its predicted corners than this tries the
+    # next column's too (the one finding the most is kept).
+    start_found_share: float = 0.5
     facet_usable_px: float = 3.0  # corners this near their reprojection speak for their facet
     # Those, and corners not found, measured again in a window this wide about the final
     # pose's reprojection (0: not), kept if they agree with it this closely (0.35 -> 0.5:
@@ -115,8 +118,9 @@ class DetectConfig:
             An unknown key, or a threshold out of its range (the message names it).
         """
         out = settings_from_dict(cls, data, "detection config")
-        if not 0.0 <= out.min_confidence <= 1.0:
-            raise ValueError("detection config: min_confidence must be in [0, 1]")
+        for name in ("min_confidence", "start_found_share"):
+            if not 0.0 <= getattr(out, name) <= 1.0:
+                raise ValueError(f"detection config: {name} must be in [0, 1]")
         if out.prior_sigma_m <= 0:
             raise ValueError("detection config: prior_sigma_m must be positive")
         for name in ("cross_check_px", "contour_max_median_px", "max_agreement_px"):
@@ -366,24 +370,34 @@ def _from_prior(
     # A coarse pose a column off leaves a column of predictions on the ground, and a small
     # trough may then have too few corners left for a pose: try the neighbours too.
     pitch = column_pitch_m(design)
-    start: _Start | str = "no start"
     short_stretch = replace(config.corners, long_reach_px=0.0)
-    probe: tuple[Rigid3, Prediction, CornerMeasurements] | str = "no start"
+    why = "no start"
+    best: tuple[float, _Start, tuple[Rigid3, Prediction, CornerMeasurements]] | None = None
     for k in (0, -1, 1) if pitch > 0 else (0,):
         start = _start(grey, camera, design, shifted(coarse.pose, k, pitch), noise, config)
         if isinstance(start, str):
+            why = start
             continue
         # The column test needs a good pose (its scores follow it: from centroids alone,
         # et150-lawnmower's view 15 tied), not the reported corners: the last pass
         # without the long stretch gives it. The long stretch, twice the cost of the rest,
         # is read once, for the labelling the test keeps.
         probe = _last_pass(grey, camera, design, start, noise, config, short_stretch)
-        if not isinstance(probe, str):
+        if isinstance(probe, str):
+            why = probe
+            continue
+        # A pose fitted to few of its corners may be too poor for the column test to
+        # move from: the neighbours are tried, and the start that finds the most kept
+        # (et150-lawnmower's view 15: 9 of 20 corners a column off, its test then found
+        # at most 6 under any offset; 29 of 34 from the next column).
+        found_share = float(probe[2].found.mean()) if len(probe[2].found) else 0.0
+        if best is None or found_share > best[0]:
+            best = (found_share, start, probe)
+        if found_share >= config.start_found_share:
             break
-    if isinstance(start, str):
-        return start
-    if isinstance(probe, str):
-        return probe
+    if best is None:
+        return why
+    _, start, probe = best
     # The reported pass starts where the probe did, and takes its prediction.
     start = replace(start, pred=probe[1])
     # Labellings are scored on whole edges: an edge cut by the border shows less of itself

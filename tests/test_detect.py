@@ -204,6 +204,46 @@ def test_the_column_search_does_not_stop_at_the_first_fall(monkeypatch):
     assert set(made_up) <= set(verdict.scores)
 
 
+@pytest.mark.parametrize(("found_share", "more_starts"), [(0.5, True), (0.0, False)])
+def test_a_start_that_finds_few_of_its_corners_tries_the_next_column(
+    tmp_path, monkeypatch, found_share, more_starts
+):
+    # The first start's last pass is made to find only a third of its corners (a pose
+    # fitted to few corners, too poor for the column test to move from): the next
+    # column's start is tried as well, and the ids come out right.
+    import recon.detect_image as detect_module
+
+    scene = small_scene(noise=0.01, shot_noise=0.01)
+    path = tmp_path / scene.image_names[0]
+    path.write_bytes(render_image(scene, 0))
+    calls = {"start": 0, "last": 0}
+    real_start, real_last = detect_module._start, detect_module._last_pass
+
+    def counted_start(*args, **kwargs):
+        calls["start"] += 1
+        return real_start(*args, **kwargs)
+
+    def poor_first(*args, **kwargs):
+        calls["last"] += 1
+        out = real_last(*args, **kwargs)
+        if calls["last"] == 1 and not isinstance(out, str):
+            pose, pred, meas = out
+            found = meas.found & (np.arange(len(meas.found)) % 3 == 0)
+            out = (pose, pred, replace(meas, found=found))
+        return out
+
+    monkeypatch.setattr(detect_module, "_start", counted_start)
+    monkeypatch.setattr(detect_module, "_last_pass", poor_first)
+    config = replace(config_for(scene), start_found_share=found_share)
+    result = detect_image(
+        path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[0], config
+    )
+    assert (calls["start"] > 1) == more_starts
+    found = score(scene, 0, result.observations)
+    assert not result.skipped and found["wrong"] == 0
+    assert len(found["errs"]) >= 0.8 * found["visible"]
+
+
 def test_evenly_spaced_columns_the_prior_cannot_rule_out_give_every_tied_labelling(
     even_collector_view,
 ):
