@@ -15,7 +15,7 @@ The shape matters at the module's rim. A grid a column off puts a facet gap wher
 rim is and the rim where a gap is, and the rim's step reads as one edge of a gap (a
 gap's flank as a step): et150-hard's true labellings led those a column off by 6 to 17
 edges at the true pose (views 4, 6, 11, 15 of its flight), 24 to 40 once a gap must
-show as a line and a rim as a step (detect.subpixel.EdgeOffsets.shaped). Over the four
+show as a line and a rim as a step (detect.subpixel.EdgeOffsets.shown_contrast). Over the four
 presets' 52 views the true labelling's median lead over the best other grew from 2.9 to
 5.3 margins (small-fast), 9.4 to 13.4 (et150-orbit), 4.0 to 7.6 (et150-lawnmower) and
 1.3 to 2.1 (et150-hard, views whose pose is right).
@@ -56,14 +56,33 @@ log = logging.getLogger(__name__)
 class ColumnConfig:
     """Column-offset test settings."""
 
-    shifts: int = 3  # offsets scored on either side of the fitted one, at least
+    shifts: int = 3  # columns: every move relabelling by this many or fewer is scored
     search_px: tuple[float, ...] = (3.0,)  # measuring passes for each hypothesis
     huber_px: float = 0.7  # PnP refit of each hypothesis
     agree_px: float = 1.0  # a corner counts for a hypothesis if measured this near it
     min_margin: float = 3.0  # score (edges) by which the best offset must win ...
     noise_z: float = 2.0  # ... or this many sqrt(edges not shown + 1), the larger
     min_count: int = 8  # corners the best offset must explain at all
-    prior_sigmas: float = 3.0  # an offset this many prior sigmas off is ruled out
+    prior_sigmas: float = 3.0  # an offset this many prior sigmas off is ruled out ...
+    # ... and the image is skipped when the labelling it supports is this many sigmas
+    # from the prior itself (a wrong labelling the search reached, not the drone's).
+    max_prior_sigmas: float = 4.0
+
+    def __post_init__(self) -> None:
+        if (
+            self.shifts < 1
+            or not self.search_px
+            or min(self.search_px) <= 0
+            or min(self.huber_px, self.agree_px, self.noise_z, self.prior_sigmas) <= 0
+            or self.min_margin < 0
+            or self.min_count < 1
+            or self.max_prior_sigmas < self.prior_sigmas
+        ):
+            raise ValueError(
+                "columns: shifts and min_count must be >= 1; search_px, huber_px, agree_px,"
+                " noise_z and prior_sigmas > 0; min_margin >= 0; max_prior_sigmas >="
+                " prior_sigmas"
+            )
 
 
 @dataclass(frozen=True)
@@ -73,12 +92,13 @@ class ColumnVerdict:
     Attributes
     ----------
     shift : int
-        Best column offset relative to the pose tested (0: the pose is right); apply it
-        with :func:`moved_along_y` and ``offset_m``.
+        Columns by which the best labelling relabels the pose tested (0: the pose is
+        right): a label; ``offset_m`` is the move (apply it with :func:`moved_along_y`).
     counts : dict
-        Corners agreeing with each offset.
+        Corners agreeing with each labelling, keyed by its move in column pitches
+        (``offset_m / pitch``, to 1/1000: 5.175 is five columns and a module gap).
     scores : dict
-        Each offset's facet edges shown less those not shown (edge units).
+        Each labelling's facet edges shown less those not shown (edge units), keyed so.
     ambiguous : bool
         Another offset is about as well supported, and the prior cannot rule it out.
     message : str
@@ -90,10 +110,10 @@ class ColumnVerdict:
     """
 
     shift: int
-    counts: dict[int, int]
+    counts: dict[float, int]
     ambiguous: bool
     message: str
-    scores: dict[int, float] = field(default_factory=dict)
+    scores: dict[float, float] = field(default_factory=dict)
     offset_m: float = 0.0
     tied_offsets_m: tuple[float, ...] = ()  # for a flight to settle (recon.tied_ids)
 
@@ -116,13 +136,19 @@ def moved_along_y(pose: Rigid3, offset_m: float) -> Rigid3:
     return pose * Rigid3(np.eye(3), np.array([0.0, offset_m, 0.0]))
 
 
-def column_move_m(k: int, pitch_m: float, period: int, period_m: float) -> float:
-    """Give the move (m) along y that relabels the grid by ``k`` columns: whole modules by
-    the module's move (``module_period``), the columns left over by the pitch."""
-    if period <= 1:
-        return k * pitch_m
-    modules, columns = divmod(abs(k), period)
-    return float(np.sign(k)) * (modules * period_m + columns * pitch_m)
+def relabel_moves_m(design: TroughDesign) -> np.ndarray:
+    """Give every move (m) along y that puts a column where another one is, sorted (M,).
+
+    A labelling whole columns off is one of these: the move from a column's place to
+    another's, ``k`` facet pitches plus the module gaps between them. Moves within half
+    the narrowest gap of each other (``module_period``'s tolerance) count as one.
+    """
+    y = design.y_edges_m[:, 0]
+    gaps = design.y_edges_m[1:, 0] - design.y_edges_m[:-1, 1]
+    tolerance = max(1e-3, 0.5 * float(gaps.min())) if len(gaps) else 1e-3
+    moves = np.sort((y[None, :] - y[:, None]).reshape(-1))
+    keep = np.concatenate([[True], np.diff(moves) > tolerance])
+    return moves[keep]
 
 
 def module_period(design: TroughDesign) -> tuple[int, float]:
@@ -222,73 +248,73 @@ def column_verdict(
     pitch = column_pitch_m(design)
     if pitch == 0.0:
         return ColumnVerdict(0, {0: -1}, False, "one column")
-    # Every offset within ``shifts`` columns is scored, and farther ones while the best sits
-    # at the edge of what was tested. A labelling a column off predicts a column on the
-    # ground beyond the module's end (or across a module gap) whose edges the image does
-    # not show; hidden edges count against every labelling alike. Support need not fall
-    # off steadily on either side of the best: et150-lawnmower's view 13, fitted five
-    # columns off across a module gap, scored 56 as fitted, 54 and 48 one column either
-    # way and 101 two columns off, which a search stopping at the first fall never reached.
-    support: dict[int, _Support] = {}
-    period, period_m = module_period(design)
-    columns = range(1 - design.n_cols, design.n_cols)
-    offsets_m = {k: column_move_m(k, pitch, period, period_m) for k in columns}
+    # Labellings are named by their move in pitches (to 1/1000): the same number of columns
+    # may be two moves, with a module gap crossed or not, and each is scored as itself.
+    moves_m = {round(float(m) / pitch, 3): float(m) for m in relabel_moves_m(design)}
+    columns = {key: round(key) for key in moves_m}
+    support: dict[float, _Support] = {}
 
-    def count(k: int) -> None:
-        support[k] = _count(
-            image, camera, design, moved_along_y(pose, offsets_m[k]), noise, config,
+    def count(key: float) -> None:
+        support[key] = _count(
+            image, camera, design, moved_along_y(pose, moves_m[key]), noise, config,
             predict_config, corner_config,
         )  # fmt: skip
 
-    todo = [k for k in range(-config.shifts, config.shifts + 1) if k in offsets_m]
+    def top_key() -> float:
+        return max(support, key=lambda k: (support[k].score, -abs(k)))
+
+    # Every labelling within ``shifts`` columns is scored, and farther ones while the best
+    # sits at the edge of what was tested. A labelling a column off predicts a column on
+    # the ground beyond the module's end (or across a module gap) whose edges the image
+    # does not show; hidden edges count against every labelling alike. Support need not
+    # fall off steadily on either side of the best: et150-lawnmower's view 13, fitted five
+    # columns off across a module gap, scored 56 as fitted, 54 and 48 one column either
+    # way and 101 two columns off, which a search stopping at the first fall never reached.
+    todo = [k for k in moves_m if abs(columns[k]) <= config.shifts]
     while todo:
         for k in todo:
             count(k)
-        top = max(support, key=lambda k: (support[k].score, -abs(k)))
-        nxt = top + (1 if top > 0 else -1)
-        todo = [nxt] if top != 0 and nxt in offsets_m and nxt not in support else []
+        top = top_key()
+        side = [columns[k] for k in support if np.sign(columns[k]) == np.sign(columns[top])]
+        edge = columns[top] != 0 and abs(columns[top]) == max(abs(c) for c in side)
+        step = columns[top] + (1 if columns[top] > 0 else -1)
+        todo = [k for k in moves_m if edge and columns[k] == step and k not in support]
     centre_y = pose.centre()[1]
     prior_y = prior.centre()[1]
 
-    def prior_off(k: int) -> float:
-        return prior_off_m(offsets_m[k])
-
-    def prior_off_m(offset_m: float) -> float:
+    def prior_off(key: float) -> float:
         # Moving the design by offset_m along y moves the camera by -offset_m.
-        return abs(centre_y - offset_m - prior_y) / max(prior_sigma_m, 1e-9)
+        return abs(centre_y - moves_m[key] - prior_y) / max(prior_sigma_m, 1e-9)
 
-    # The grid moved by a whole module shows what the fitted one shows: those offsets are
-    # scored too (by the module's exact move), unless the prior rules them out against
-    # the best one so far.
-    top = max(support, key=lambda k: (support[k].score, -abs(k)))
+    def nearest(offset_m: float) -> float | None:
+        key = min(moves_m, key=lambda k: abs(moves_m[k] - offset_m))
+        return key if abs(moves_m[key] - offset_m) < 1e-3 else None
+
+    # The grid moved by a whole module shows what the fitted one shows: those labellings
+    # are scored too (by the module's exact move), unless the prior rules them out
+    # against the best one so far.
+    top = top_key()
+    period, period_m = module_period(design)
     if period > 1:
         for sign in (-1, 1):
             for m in range(1, design.n_cols // period):  # moves that keep a module in
-                k = top + sign * m * period
-                offset = offsets_m[top] + sign * m * period_m
-                if prior_off_m(offset) - prior_off(top) >= config.prior_sigmas:
+                key = nearest(moves_m[top] + sign * m * period_m)
+                if key is None or prior_off(key) - prior_off(top) >= config.prior_sigmas:
                     break
-                if k in support:
-                    # Already scored (the column search of a small collector reaches a
-                    # module): that hypothesis stands.
-                    continue
-                offsets_m[k] = offset
-                count(k)
+                if key not in support:
+                    count(key)
 
-    def allowed(best: int) -> list[int]:
-        # Every whole-column offset the prior does not rule out against ``best``.
-        return [
-            k for k in range(1 - design.n_cols, design.n_cols)
-            if prior_off_m(k * pitch) - prior_off(best) < config.prior_sigmas
-        ]  # fmt: skip
+    def allowed(best: float) -> list[float]:
+        # Every labelling the prior does not rule out against ``best``.
+        return [k for k in moves_m if prior_off(k) - prior_off(best) < config.prior_sigmas]
 
     while True:
-        top = max(support, key=lambda k: (support[k].score, -abs(k)))
+        top = top_key()
         # Which borderline edges a labelling shows is noise; the more edges go unseen,
         # the more the score can move by chance.
         unseen = support[top].edges - support[top].shown
         margin = max(config.min_margin, config.noise_z * np.sqrt(unseen + 1.0))
-        # Of the offsets the image cannot tell from the best, the prior's nearest is
+        # Of the labellings the image cannot tell from the best, the prior's nearest is
         # taken; any other it does not rule out makes the image ambiguous.
         scores = {k: s.score for k, s in support.items()}
         tied = [k for k in scores if scores[k] > scores[top] - margin]
@@ -296,10 +322,10 @@ def column_verdict(
         rivals = [
             k for k in tied if k != best and prior_off(k) - prior_off(best) < config.prior_sigmas
         ]  # fmt: skip
-        # On evenly spaced columns (one module) the column search stops a few columns
-        # out; an ambiguous image has every offset the prior allows scored, so that its
-        # tied labellings are all given (a flight settles them, recon.tied_ids).
-        missing = [k for k in allowed(best) if k not in support] if period <= 1 else []
+        # An ambiguous image has every labelling the prior allows scored, so that its tied
+        # labellings are all given (a flight settles them, recon.tied_ids): the search
+        # stops a few columns out, and a labelling across a module gap is found only so.
+        missing = [k for k in allowed(best) if k not in support]
         if not (rivals and missing and support[best].explained >= config.min_count):
             break
         for k in missing:
@@ -312,20 +338,35 @@ def column_verdict(
     )
     if counts[best] < config.min_count:
         return ColumnVerdict(
-            best, counts, True,
+            columns[best], counts, True,
             f"grid not confirmed: no column offset explains more than {max(counts.values())}"
-            " corners", scores, offsets_m[best],
+            " corners", scores, moves_m[best],
+        )  # fmt: skip
+    if prior_off(best) > config.max_prior_sigmas:
+        # The prior is trusted to its sigma; a labelling this far from it is one the
+        # search reached by a pose gone wrong, not the drone's.
+        return ColumnVerdict(
+            columns[best], counts, True,
+            f"column offset {columns[best]:+d} that the image supports puts the camera"
+            f" {prior_off(best):.1f} prior sigmas ({prior_sigma_m:.1f} m) from the drone's"
+            " position", scores, moves_m[best],
         )  # fmt: skip
     if rivals:
         # The labellings are given for a flight to settle only if every one the prior
         # allows was scored.
-        complete = period > 1 or all(k in support for k in allowed(best))
-        tied_offsets = tuple(offsets_m[k] for k in [best, *sorted(rivals)]) if complete else ()
+        complete = all(k in support for k in allowed(best))
+        tied_offsets = tuple(moves_m[k] for k in [best, *sorted(rivals)]) if complete else ()
+        named = sorted(rivals)
         return ColumnVerdict(
-            best, counts, True,
-            f"column offset ambiguous: offsets {sorted(rivals)} score"
-            f" {[scores[k] for k in sorted(rivals)]} against {scores[best]} (facet edges shown"
+            columns[best], counts, True,
+            f"column offset ambiguous: offsets {[_name(k) for k in named]} score"
+            f" {[scores[k] for k in named]} against {scores[best]} (facet edges shown"
             f" less not shown, margin {margin:.0f}), and the prior ({prior_sigma_m:.1f} m)"
-            " cannot tell them apart", scores, offsets_m[best], tied_offsets,
+            " cannot tell them apart", scores, moves_m[best], tied_offsets,
         )  # fmt: skip
-    return ColumnVerdict(best, counts, False, "", scores, offsets_m[best])
+    return ColumnVerdict(columns[best], counts, False, "", scores, moves_m[best])
+
+
+def _name(key: float) -> int | float:
+    """Give a labelling's move in pitches as written: whole columns as an integer."""
+    return round(key) if key == round(key) else key

@@ -84,7 +84,7 @@ class DetectConfig:
     min_confidence: float = 0.2  # corners below (95 % of them beyond 0.5 px) are not reported
     max_agreement_px: float = 1.5  # farther from the PnP reprojection: reported missing
     # A start whose last pass finds fewer of its predicted corners than this tries the
-    # next column's too (the one finding the most is kept).
+    # next column's too (the one finding the largest share is kept).
     start_found_share: float = 0.5
     facet_usable_px: float = 3.0  # corners this near their reprojection speak for their facet
     # Those, and corners not found, measured again in a window this wide about the final
@@ -126,9 +126,24 @@ class DetectConfig:
         for name in ("cross_check_px", "contour_max_median_px", "max_agreement_px"):
             if getattr(out, name) <= 0:
                 raise ValueError(f"detection config: {name} must be positive")
-        for name in ("border_edge_min_px", "border_along_px", "border_along_min_px"):
-            if getattr(out.predict, name) < 0:
-                raise ValueError(f"detection config: predict.{name} must be >= 0")
+        non_negative = {
+            "predict.border_edge_min_px": out.predict.border_edge_min_px,
+            "predict.border_along_px": out.predict.border_along_px,
+            "predict.border_along_min_px": out.predict.border_along_min_px,
+            "corners.max_residual_px": out.corners.max_residual_px,
+            "corners.profile.step_level_far_px": out.corners.profile.step_level_far_px,
+            "contours.min_facet_px": out.contours.min_facet_px,
+        }
+        for name, value in non_negative.items():
+            if value < 0:
+                raise ValueError(f"detection config: {name} must be >= 0")
+        if not 0.0 <= out.corners.profile.shape_share <= 1.0:
+            raise ValueError("detection config: corners.profile.shape_share must be in [0, 1]")
+        if out.corners.long_reach_px > 0 and out.corners.long_samples < out.corners.min_inliers:
+            raise ValueError(
+                "detection config: corners.long_samples must be at least corners.min_inliers"
+                f" ({out.corners.min_inliers})"
+            )
         if out.predict.samples_per_edge < max(2, out.corners.min_inliers):
             raise ValueError(
                 "detection config: predict.samples_per_edge must be at least 2 and"
@@ -387,9 +402,9 @@ def _from_prior(
             why = probe
             continue
         # A pose fitted to few of its corners may be too poor for the column test to
-        # move from: the neighbours are tried, and the start that finds the most kept
-        # (et150-lawnmower's view 15: 9 of 20 corners a column off, its test then found
-        # at most 6 under any offset; 29 of 34 from the next column).
+        # move from: the neighbours are tried, and the start that finds the largest share
+        # of its corners kept (et150-lawnmower's view 15: 9 of 20 corners a column off,
+        # its test then found at most 6 under any offset; 29 of 34 from the next column).
         found_share = float(probe[2].found.mean()) if len(probe[2].found) else 0.0
         if best is None or found_share > best[0]:
             best = (found_share, start, probe)

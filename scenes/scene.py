@@ -148,7 +148,8 @@ def is_wrong_id(uv_px: np.ndarray, true_u: float | None, true_v: float | None) -
     pixel is out of view (``true_u`` None) or more than WRONG_ID_PX from it."""
     if true_u is None or true_v is None:
         return True
-    return float(np.hypot(uv_px[0] - true_u, uv_px[1] - true_v)) > WRONG_ID_PX
+    # Written so that a corner reported at NaN is wrong too.
+    return not float(np.hypot(uv_px[0] - true_u, uv_px[1] - true_v)) <= WRONG_ID_PX
 
 
 def corner_truth(scene: Scene, index: int) -> list[dict]:

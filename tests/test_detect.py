@@ -162,20 +162,24 @@ def test_column_check_undoes_a_whole_module_shift(collector_view):
     assert not verdict.ambiguous, verdict.message
     assert verdict.shift == -period
     assert verdict.offset_m == pytest.approx(-period_m)
-    # The image cannot tell them apart (scores within the smallest margin).
-    assert abs(verdict.scores[-period] - verdict.scores[0]) < 3.0
+    # The image cannot tell them apart (scores within the smallest margin). Labellings
+    # are named by their move in pitches: a module is 3.452 (three columns and a gap).
+    module = round(period_m / column_pitch_m(scene.design), 3)
+    assert module == 3.452
+    assert abs(verdict.scores[-module] - verdict.scores[0]) < 3.0
 
 
 def test_a_module_shift_the_prior_cannot_rule_out_drops_the_image(collector_view):
-    scene, _, (period, _) = collector_view
+    scene, _, (_, period_m) = collector_view
+    module = round(period_m / column_pitch_m(scene.design), 3)
     sharp = _module_verdict(collector_view, scene.cam_from_world[0], 0.5)
     assert not sharp.ambiguous and sharp.shift == 0
     # The image cannot tell the grid a module off (scored: within the column search's
     # three columns) from the true one; the prior (2.14 m is 4.3 sigmas off) can.
-    assert abs(sharp.scores[-period] - sharp.scores[0]) < 3.0
+    assert abs(sharp.scores[-module] - sharp.scores[0]) < 3.0
     loose = _module_verdict(collector_view, scene.cam_from_world[0], 2.0)
     assert loose.ambiguous
-    assert f"offsets [{-period}, {period}]" in loose.message
+    assert f"offsets [{-module}, {module}]" in loose.message
     assert len(loose.tied_offsets_m) == 3 and loose.tied_offsets_m[0] == 0.0
 
 
@@ -199,7 +203,7 @@ def test_the_column_search_does_not_stop_at_the_first_fall(monkeypatch):
         return _Support(60, 100, (score + 200.0) / 2.0, 200)  # score = 2 shown - edges
 
     monkeypatch.setattr(column_module, "_count", fake_count)
-    verdict = column_verdict(None, None, design, pose, pose, 0.3, 1.0)
+    verdict = column_verdict(None, None, design, pose, pose, 5.0, 1.0)
     assert verdict.shift == -2 and not verdict.ambiguous, verdict.message
     assert set(made_up) <= set(verdict.scores)
 
@@ -242,6 +246,68 @@ def test_a_start_that_finds_few_of_its_corners_tries_the_next_column(
     found = score(scene, 0, result.observations)
     assert not result.skipped and found["wrong"] == 0
     assert len(found["errs"]) >= 0.8 * found["visible"]
+
+
+@pytest.mark.parametrize("prior_sigma_m", [2.0, 3.0, 5.0])
+def test_a_module_twin_is_scored_as_its_own_move(monkeypatch, prior_sigma_m):
+    # Three ET-150 modules, no collector end in view: four columns on (6.84 m) and its
+    # module twin, three columns back across a module gap (-5.43 m), show the same edges;
+    # the drone's prior sits at the twin. The twin is named -3.175 (pitches) and scored
+    # as itself, not taken for three columns back (-5.13 m, scored already): the verdict
+    # is the twin, or both tied for the flight, never four columns on alone.
+    # (Scores made up by move, standing in for the image's evidence.)
+    import recon.column_check as column_module
+    from recon.column_check import _Support
+    from recon.design import load_design
+
+    design = load_design("et150").repeated(3, 12.27)
+    pitch = column_pitch_m(design)
+    _, module_m = module_period(design)
+    twin_m = 4 * pitch - module_m
+    made_up = {0.0: 20.0, pitch: 30.0, 2 * pitch: 40.0, 3 * pitch: 60.0, 4 * pitch: 100.0}
+    made_up.update({5 * pitch: 50.0, twin_m: 100.0, -pitch: 10.0, -2 * pitch: 5.0})
+    pose = Rigid3(np.eye(3), np.array([0.0, 0.0, 10.0]))
+    scored = []
+
+    def fake_count(image, camera, design, moved, *args):
+        move_m = pose.centre()[1] - moved.centre()[1]
+        scored.append(move_m)
+        score = next((v for m, v in made_up.items() if abs(m - move_m) < 1e-6), -50.0)
+        return _Support(60, 100, (score + 200.0) / 2.0, 200)  # score = 2 shown - edges
+
+    monkeypatch.setattr(column_module, "_count", fake_count)
+    prior = moved_along_y(pose, twin_m)  # the camera where the twin puts it
+    verdict = column_verdict(None, None, design, pose, prior, prior_sigma_m, 1.0)
+    assert any(abs(m - twin_m) < 1e-6 for m in scored)
+    if verdict.ambiguous:
+        assert verdict.tied_offsets_m[0] == pytest.approx(twin_m), verdict.message
+        assert any(abs(m - 4 * pitch) < 1e-6 for m in verdict.tied_offsets_m)
+    else:
+        assert verdict.offset_m == pytest.approx(twin_m), verdict.message
+    assert round(twin_m / pitch, 3) == -3.175
+    assert verdict.scores[-3.175] == 100.0 and verdict.scores[-3.0] == -50.0
+
+
+def test_a_labelling_far_from_the_prior_is_not_taken(monkeypatch):
+    # The image supports a labelling whose camera is 10 sigmas from the drone's prior:
+    # one the search reached by a pose gone wrong. The image is skipped.
+    import recon.column_check as column_module
+    from recon.column_check import _Support
+    from recon.design import load_design
+
+    design = load_design("et150")
+    pitch = column_pitch_m(design)
+    pose = Rigid3(np.eye(3), np.array([0.0, 0.0, 10.0]))
+
+    def fake_count(image, camera, design, moved, *args):
+        columns = round((pose.centre()[1] - moved.centre()[1]) / pitch)
+        score = 100.0 if columns == 3 else 0.0
+        return _Support(60, 100, (score + 200.0) / 2.0, 200)
+
+    monkeypatch.setattr(column_module, "_count", fake_count)
+    verdict = column_verdict(None, None, design, pose, pose, 0.5, 1.0)
+    assert verdict.ambiguous and "prior sigmas" in verdict.message, verdict.message
+    assert verdict.shift == 3
 
 
 def test_evenly_spaced_columns_the_prior_cannot_rule_out_give_every_tied_labelling(

@@ -278,6 +278,8 @@ def test_job_config_file(tmp_path):
         ("[detection]\ncross_check_px = -1.0\n", r"cross_check_px must be positive"),
         ("[detection.predict]\nsamples_per_edge = 1\n", r"samples_per_edge must be at least"),
         ("[detection.predict]\nborder_along_px = -1.0\n", r"border_along_px must be >= 0"),
+        ("[detection.corners.profile]\nshape_share = 2.0\n", r"shape_share must be in"),
+        ("[detection.columns]\nshifts = 0\n", r"shifts and min_count must be >= 1"),
     ):
         (tmp_path / "bad.toml").write_text(table)
         with pytest.raises(InputError, match=match):

@@ -181,3 +181,4 @@ def test_a_wrong_id_is_out_of_view_or_beyond_three_pixels():
     assert is_wrong_id(uv, None, None)
     assert not is_wrong_id(uv, 102.9, 200.0)
     assert is_wrong_id(uv, 100.0, 203.1)
+    assert is_wrong_id(np.array([np.nan, 200.0]), 100.0, 200.0)
