@@ -34,6 +34,16 @@ def _errors(scene, index: int, tmp_path) -> tuple[np.ndarray, int, int, str]:
     return found["errs"], found["wrong"], found["visible"], result.skipped
 
 
+def _detect_view(scene, index: int, tmp_path, config):
+    """Give the detection of view ``index`` rendered into ``tmp_path`` (once), from its
+    prior, with ``config``."""
+    path = tmp_path / scene.image_names[index]
+    if not path.exists():
+        path.write_bytes(render_image(scene, index))
+    prior = scene.prior_cam_from_world[index]
+    return detect_image(path, path.name, scene.camera, scene.design, prior, config)
+
+
 def _assert_flat_view_exact(scene, tmp_path) -> None:
     """Assert view 0 of the flat ``scene`` detected with exact ids, to sub-pixel."""
     errs, wrong, visible, skipped = _errors(scene, 0, tmp_path)
@@ -367,15 +377,11 @@ def test_facets_cut_by_the_image_border_are_measured(tmp_path, conditions, low, 
     # The principal point 60 px from the left edge puts a third of the trough out of the
     # picture: the facets the border cuts are measured from the part of their edges left.
     scene = small_scene(camera={"cx": 60.0}, **conditions)
-    path = tmp_path / scene.image_names[1]
-    path.write_bytes(render_image(scene, 1))
     config = config_for(scene)
     whole = replace(config, predict=replace(config.predict, border_edge_min_px=0.0))
     found = {}
     for name, c in (("cut", config), ("whole", whole)):
-        result = detect_image(
-            path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[1], c
-        )
+        result = _detect_view(scene, 1, tmp_path, c)
         assert not result.skipped, result.skipped
         found[name] = score(scene, 1, result.observations)
         assert found[name]["wrong"] == 0
@@ -397,15 +403,11 @@ def test_corners_whose_facet_runs_into_the_border_are_measured(tmp_path, conditi
     truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, 1)}
     near = [(0, 2, 0), (0, 2, 1), (1, 2, 0)]
     assert all(17.0 < scene.camera.height - 0.5 - truth[k]["v"] < 21.0 for k in near)
-    path = tmp_path / scene.image_names[1]
-    path.write_bytes(render_image(scene, 1))
     config = config_for(scene)
     off = replace(config, predict=replace(config.predict, border_along_px=12.0))
     found = {}
     for name, c in (("along", config), ("off", off)):
-        result = detect_image(
-            path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[1], c
-        )
+        result = _detect_view(scene, 1, tmp_path, c)
         assert not result.skipped, result.skipped
         assert score(scene, 1, result.observations)["wrong"] == 0
         obs = result.observations
