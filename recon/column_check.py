@@ -14,11 +14,12 @@ prior decides only if it is far sharper than a column.
 The shape matters at the module's rim. A grid a column off puts a facet gap where the
 rim is and the rim where a gap is, and the rim's step reads as one edge of a gap (a
 gap's flank as a step): et150-hard's true labellings led those a column off by 6 to 17
-edges at the true pose (views 4, 6, 11, 15 of its flight), 24 to 40 once a gap must
-show as a line and a rim as a step (detect.subpixel.EdgeOffsets.shown_contrast). Over the four
-presets' 52 views the true labelling's median lead over the best other grew from 2.9 to
-5.3 margins (small-fast), 9.4 to 13.4 (et150-orbit), 4.0 to 7.6 (et150-lawnmower) and
-1.3 to 2.1 (et150-hard, views whose pose is right).
+edges at the true pose (views 4, 6, 11, 15 of its flight), 23 to 39 once a gap must
+show as a line and a step by its height between its levels
+(detect.subpixel.EdgeOffsets.shown_contrast). Over the four presets' 52 views the true
+labelling's median lead over the best other, in margins, grew from 2.9 to 6.1
+(small-fast), 9.4 to 15.8 (et150-orbit), 4.0 to 7.3 (et150-lawnmower) and 1.3 to 2.0
+(et150-hard, views whose pose is right).
 
 Edges, not corners: a corner needs both its edges well measured and their crossing
 within a pixel, and on a blurred, noisy, cloud-lit image (et150-hard) only a third of
