@@ -36,10 +36,12 @@ class ContourConfig:
     open_px: int = 3  # side of the opening's structuring element (odd)
     probe_share: float = 0.5  # probe this share of the region's half size into the facet
     min_half_px: float = 12.0  # smallest region half size
-    # Corners whose facet shows less (half_px, an edge the border cuts 15 px or less from
-    # its corner: recon.predict's border_along_px) are not read: the region holds more than
-    # the facet, and their contours were 1.6-4.6 px off on lawnmower's view 15, where the
-    # pose they pulled cost three other corners (the edges read them to 0.1 px).
+    # Corners whose facet shows less (half_px, the farthest profile's distance: an edge the
+    # border cuts 15 px or less from its corner, recon.predict's border_along_px, or a
+    # facet whose shorter edge is under about 50 px in the picture) are not read: the
+    # region holds more than the facet, and their contours were 1.6-4.6 px off on
+    # lawnmower's view 15, where the pose they pulled cost three other corners (the edges
+    # read them to 0.1 px).
     min_facet_px: float = 18.0
     max_half_px: float = 60.0  # largest (cost; beyond, the pose is not the problem)
     polygon_px: float = 1.5  # tolerance of the contour's polygon (cv2.approxPolyDP)
