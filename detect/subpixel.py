@@ -284,7 +284,7 @@ def _level_step(
         far = np.where(gap_px > 0, np.clip(gap_px - 2.0, 3.5, far), far)
     before = (rel <= -2.5) & (rel >= -config.step_level_far_px)
     beyond = (rel >= 2.5) & (rel <= far[:, None])
-    height = np.abs(_window_median(smooth, before) - _window_median(smooth, beyond))
+    height = np.abs(_run_median(smooth, before) - _run_median(smooth, beyond))
     empty = (before.sum(axis=1) == 0) | (beyond.sum(axis=1) == 0)
     return np.where(empty | ~np.isfinite(height), np.inf, height)
 
@@ -324,6 +324,28 @@ def _window_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     idx = np.clip(idx, 0, values.shape[1] - 1)
     block = _take_rows(values, idx)
     out = row_median(block)
+    return np.where(count > 0, out, np.nan)
+
+
+def _run_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Give each row's median over its masked samples, a run of contiguous ones, exactly
+    (NaN for a row with none): the run gathered into a dense block, the rows with a
+    shorter run padded past their end, where the median's ranks never reach. A step's
+    sides are runs of 4 to 18 samples, and :func:`_window_median`'s padding with a run's
+    last sample moved a short run's median by ranks."""
+    count = mask.sum(axis=1)
+    width = int(count.max()) if len(count) else 0
+    if width == 0:
+        return np.full(len(values), np.nan)
+    start = np.argmax(mask, axis=1)
+    offsets = np.arange(width)[None, :]
+    idx = np.clip(start[:, None] + offsets, 0, values.shape[1] - 1)
+    block = np.where(offsets < count[:, None], _take_rows(values, idx), np.inf)
+    ordered = np.sort(block, axis=1)
+    rows = np.arange(len(values))
+    lower = ordered[rows, np.maximum(count - 1, 0) // 2]
+    upper = ordered[rows, np.maximum(count, 1) // 2 - (count == 0)]
+    out = np.where(count % 2 == 1, lower, (lower + upper) / 2)
     return np.where(count > 0, out, np.nan)
 
 

@@ -179,6 +179,22 @@ def test_fit_from_window_samples_equals_fit_from_whole_profiles():
     assert np.array_equal(a.ok, b.ok)
 
 
+def test_run_medians_equal_numpys_masked_median():
+    # A step's side levels (detect.subpixel._level_step): runs of any length per row.
+    from detect.subpixel import _run_median
+
+    rng = np.random.default_rng(0)
+    values = rng.normal(size=(500, 40))
+    mask = np.zeros(values.shape, bool)
+    for row in mask:
+        first = rng.integers(0, 40)
+        row[first : rng.integers(first, 41)] = True
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # rows with no run: NaN
+        expected = np.nanmedian(np.where(mask, values, np.nan), axis=1)
+    np.testing.assert_array_equal(_run_median(values, mask), expected)
+
+
 def test_row_medians_equal_numpys():
     # The sorts that replace np.median and np.nanmedian must give their values exactly:
     # odd and even rows, ties, NaN, float32 and float64.
