@@ -219,6 +219,129 @@ def _count(
     )  # fmt: skip
 
 
+@dataclass
+class _Labellings:
+    """The labellings of one image scored so far, each named by its move in pitches."""
+
+    image: np.ndarray
+    camera: Camera
+    design: TroughDesign
+    pose: Rigid3  # the fitted cam_from_world the moves start from
+    prior_y_m: float  # the drone's camera centre along the trough
+    prior_sigma_m: float
+    noise: float
+    config: ColumnConfig
+    predict_config: PredictConfig
+    corner_config: CornerConfig
+    moves_m: dict[float, float] = field(default_factory=dict)  # name -> move (m)
+    support: dict[float, _Support] = field(default_factory=dict)
+
+    def columns(self, key: float) -> int:
+        """Give the whole columns a labelling moves by."""
+        return round(key)
+
+    def count(self, keys: list[float]) -> None:
+        """Score the labellings ``keys`` not scored yet."""
+        for key in keys:
+            if key not in self.support:
+                moved = moved_along_y(self.pose, self.moves_m[key])
+                self.support[key] = _count(
+                    self.image, self.camera, self.design, moved, self.noise, self.config,
+                    self.predict_config, self.corner_config,
+                )  # fmt: skip
+
+    def top(self) -> float:
+        """Give the best scored labelling (the nearer to the fit of equals)."""
+        return max(self.support, key=lambda k: (self.support[k].score, -abs(k)))
+
+    def prior_off(self, key: float) -> float:
+        """Give how far (prior sigmas, along y) a labelling puts the camera from the
+        prior's: moving the design by offset_m moves the camera by -offset_m."""
+        centre_y = self.pose.centre()[1] - self.moves_m[key]
+        return abs(centre_y - self.prior_y_m) / max(self.prior_sigma_m, 1e-9)
+
+    def nearest(self, offset_m: float) -> float | None:
+        """Give the labelling whose move is ``offset_m`` (to a millimetre), if any."""
+        key = min(self.moves_m, key=lambda k: abs(self.moves_m[k] - offset_m))
+        return key if abs(self.moves_m[key] - offset_m) < 1e-3 else None
+
+    def allowed(self, best: float) -> list[float]:
+        """Give every labelling the prior does not rule out against ``best``."""
+        limit = self.prior_off(best) + self.config.prior_sigmas
+        return [k for k in self.moves_m if self.prior_off(k) < limit]
+
+    def search(self) -> None:
+        """Score every labelling within ``shifts`` columns, and farther ones while the
+        best sits at the edge of what was tested.
+
+        A labelling a column off predicts a column on the ground beyond the module's end
+        (or across a module gap) whose edges the image does not show; hidden edges count
+        against every labelling alike. Support need not fall off steadily on either side
+        of the best: et150-lawnmower's view 13, fitted five columns off across a module
+        gap, scored 56 as fitted, 54 and 48 one column either way and 101 two columns
+        off, which a search stopping at the first fall never reached.
+        """
+        todo = [k for k in self.moves_m if abs(self.columns(k)) <= self.config.shifts]
+        while todo:
+            self.count(todo)
+            top = self.columns(self.top())
+            side = [
+                self.columns(k) for k in self.support if np.sign(self.columns(k)) == np.sign(top)
+            ]
+            edge = top != 0 and abs(top) == max(abs(c) for c in side)
+            step = top + (1 if top > 0 else -1)
+            todo = [
+                k
+                for k in self.moves_m
+                if edge and self.columns(k) == step and k not in self.support
+            ]
+
+    def module_twins(self) -> None:
+        """Score the best labelling moved by whole modules, as far as the prior allows:
+        the grid a module along shows what the fitted one shows."""
+        period, period_m = module_period(self.design)
+        if period <= 1:
+            return
+        top = self.top()
+        for sign in (-1, 1):
+            for m in range(1, self.design.n_cols // period):  # moves that keep a module in
+                key = self.nearest(self.moves_m[top] + sign * m * period_m)
+                if (
+                    key is None
+                    or self.prior_off(key) - self.prior_off(top) >= self.config.prior_sigmas
+                ):
+                    break
+                self.count([key])
+
+    def decide(self) -> tuple[float, list[float], float]:
+        """Give the best labelling, its rivals and the margin, every labelling the prior
+        allows scored when there are rivals.
+
+        Of the labellings the image cannot tell from the best, the prior's nearest is
+        taken; any other it does not rule out is a rival. An ambiguous image has every
+        labelling the prior allows scored, so that its tied ones are all given (a flight
+        settles them, recon.tied_ids): the search stops a few columns out, and a
+        labelling across a module gap is found only so.
+        """
+        while True:
+            top = self.top()
+            # Which borderline edges a labelling shows is noise; the more edges go
+            # unseen, the more the score can move by chance.
+            unseen = self.support[top].edges - self.support[top].shown
+            margin = max(self.config.min_margin, self.config.noise_z * np.sqrt(unseen + 1.0))
+            scores = {k: s.score for k, s in self.support.items()}
+            tied = [k for k in scores if scores[k] > scores[top] - margin]
+            best = min(tied, key=lambda k: (self.prior_off(k), -scores[k], abs(k)))
+            rivals = [
+                k for k in tied
+                if k != best and self.prior_off(k) - self.prior_off(best) < self.config.prior_sigmas
+            ]  # fmt: skip
+            missing = [k for k in self.allowed(best) if k not in self.support]
+            if not (rivals and missing and self.support[best].explained >= self.config.min_count):
+                return best, rivals, margin
+            self.count(missing)
+
+
 def column_verdict(
     image: np.ndarray,
     camera: Camera,
@@ -244,128 +367,55 @@ def column_verdict(
     prior_sigma_m : float
         What the prior's position is trusted to (1 sigma, m).
     """
-    predict_config = predict_config or PredictConfig()
-    corner_config = corner_config or CornerConfig()
     pitch = column_pitch_m(design)
     if pitch == 0.0:
         return ColumnVerdict(0, {0: -1}, False, "one column")
     # Labellings are named by their move in pitches (to 1/1000): the same number of columns
     # may be two moves, with a module gap crossed or not, and each is scored as itself.
-    moves_m = {round(float(m) / pitch, 3): float(m) for m in relabel_moves_m(design)}
-    columns = {key: round(key) for key in moves_m}
-    support: dict[float, _Support] = {}
-
-    def count(key: float) -> None:
-        support[key] = _count(
-            image, camera, design, moved_along_y(pose, moves_m[key]), noise, config,
-            predict_config, corner_config,
-        )  # fmt: skip
-
-    def top_key() -> float:
-        return max(support, key=lambda k: (support[k].score, -abs(k)))
-
-    # Every labelling within ``shifts`` columns is scored, and farther ones while the best
-    # sits at the edge of what was tested. A labelling a column off predicts a column on
-    # the ground beyond the module's end (or across a module gap) whose edges the image
-    # does not show; hidden edges count against every labelling alike. Support need not
-    # fall off steadily on either side of the best: et150-lawnmower's view 13, fitted five
-    # columns off across a module gap, scored 56 as fitted, 54 and 48 one column either
-    # way and 101 two columns off, which a search stopping at the first fall never reached.
-    todo = [k for k in moves_m if abs(columns[k]) <= config.shifts]
-    while todo:
-        for k in todo:
-            count(k)
-        top = top_key()
-        side = [columns[k] for k in support if np.sign(columns[k]) == np.sign(columns[top])]
-        edge = columns[top] != 0 and abs(columns[top]) == max(abs(c) for c in side)
-        step = columns[top] + (1 if columns[top] > 0 else -1)
-        todo = [k for k in moves_m if edge and columns[k] == step and k not in support]
-    centre_y = pose.centre()[1]
-    prior_y = prior.centre()[1]
-
-    def prior_off(key: float) -> float:
-        # Moving the design by offset_m along y moves the camera by -offset_m.
-        return abs(centre_y - moves_m[key] - prior_y) / max(prior_sigma_m, 1e-9)
-
-    def nearest(offset_m: float) -> float | None:
-        key = min(moves_m, key=lambda k: abs(moves_m[k] - offset_m))
-        return key if abs(moves_m[key] - offset_m) < 1e-3 else None
-
-    # The grid moved by a whole module shows what the fitted one shows: those labellings
-    # are scored too (by the module's exact move), unless the prior rules them out
-    # against the best one so far.
-    top = top_key()
-    period, period_m = module_period(design)
-    if period > 1:
-        for sign in (-1, 1):
-            for m in range(1, design.n_cols // period):  # moves that keep a module in
-                key = nearest(moves_m[top] + sign * m * period_m)
-                if key is None or prior_off(key) - prior_off(top) >= config.prior_sigmas:
-                    break
-                if key not in support:
-                    count(key)
-
-    def allowed(best: float) -> list[float]:
-        # Every labelling the prior does not rule out against ``best``.
-        return [k for k in moves_m if prior_off(k) - prior_off(best) < config.prior_sigmas]
-
-    while True:
-        top = top_key()
-        # Which borderline edges a labelling shows is noise; the more edges go unseen,
-        # the more the score can move by chance.
-        unseen = support[top].edges - support[top].shown
-        margin = max(config.min_margin, config.noise_z * np.sqrt(unseen + 1.0))
-        # Of the labellings the image cannot tell from the best, the prior's nearest is
-        # taken; any other it does not rule out makes the image ambiguous.
-        scores = {k: s.score for k, s in support.items()}
-        tied = [k for k in scores if scores[k] > scores[top] - margin]
-        best = min(tied, key=lambda k: (prior_off(k), -support[k].score, abs(k)))
-        rivals = [
-            k for k in tied if k != best and prior_off(k) - prior_off(best) < config.prior_sigmas
-        ]  # fmt: skip
-        # An ambiguous image has every labelling the prior allows scored, so that its tied
-        # labellings are all given (a flight settles them, recon.tied_ids): the search
-        # stops a few columns out, and a labelling across a module gap is found only so.
-        missing = [k for k in allowed(best) if k not in support]
-        if not (rivals and missing and support[best].explained >= config.min_count):
-            break
-        for k in missing:
-            count(k)
-    counts = {k: s.explained for k, s in support.items()}
-    scores = {k: round(s.score, 1) for k, s in support.items()}
+    found = _Labellings(
+        image, camera, design, pose, float(prior.centre()[1]), prior_sigma_m, noise, config,
+        predict_config or PredictConfig(), corner_config or CornerConfig(),
+        {round(float(m) / pitch, 3): float(m) for m in relabel_moves_m(design)},
+    )  # fmt: skip
+    found.search()
+    found.module_twins()
+    best, rivals, margin = found.decide()
+    counts = {k: s.explained for k, s in found.support.items()}
+    scores = {k: round(s.score, 1) for k, s in found.support.items()}
     log.debug(
         "column offsets (score, prior sigmas): %s",
-        {k: (scores[k], round(prior_off(k), 1)) for k in sorted(scores)},
+        {k: (scores[k], round(found.prior_off(k), 1)) for k in sorted(scores)},
     )
+    shift, offset_m = found.columns(best), found.moves_m[best]
     if counts[best] < config.min_count:
         return ColumnVerdict(
-            columns[best], counts, True,
+            shift, counts, True,
             f"grid not confirmed: no column offset explains more than {max(counts.values())}"
-            " corners", scores, moves_m[best],
+            " corners", scores, offset_m,
         )  # fmt: skip
-    if prior_off(best) > config.max_prior_sigmas:
+    if found.prior_off(best) > config.max_prior_sigmas:
         # The prior is trusted to its sigma; a labelling this far from it is one the
         # search reached by a pose gone wrong, not the drone's.
         return ColumnVerdict(
-            columns[best], counts, True,
-            f"column offset {columns[best]:+d} that the image supports puts the camera"
-            f" {prior_off(best):.1f} prior sigmas ({prior_sigma_m:.1f} m) from the drone's"
-            " position", scores, moves_m[best],
+            shift, counts, True,
+            f"column offset {shift:+d} that the image supports puts the camera"
+            f" {found.prior_off(best):.1f} prior sigmas ({prior_sigma_m:.1f} m) from the"
+            " drone's position", scores, offset_m,
         )  # fmt: skip
-    if rivals:
-        # The labellings are given for a flight to settle only if every one the prior
-        # allows was scored.
-        complete = all(k in support for k in allowed(best))
-        tied_offsets = tuple(moves_m[k] for k in [best, *sorted(rivals)]) if complete else ()
-        named = sorted(rivals)
-        return ColumnVerdict(
-            columns[best], counts, True,
-            f"column offset ambiguous: offsets {[_name(k) for k in named]} score"
-            f" {[scores[k] for k in named]} against {scores[best]} (facet edges shown"
-            f" less not shown, margin {margin:.0f}), and the prior ({prior_sigma_m:.1f} m)"
-            " cannot tell them apart", scores, moves_m[best], tied_offsets,
-        )  # fmt: skip
-    return ColumnVerdict(columns[best], counts, False, "", scores, moves_m[best])
+    if not rivals:
+        return ColumnVerdict(shift, counts, False, "", scores, offset_m)
+    # The labellings are given for a flight to settle only if every one the prior allows
+    # was scored.
+    complete = all(k in found.support for k in found.allowed(best))
+    named = sorted(rivals)
+    tied_offsets = tuple(found.moves_m[k] for k in [best, *named]) if complete else ()
+    return ColumnVerdict(
+        shift, counts, True,
+        f"column offset ambiguous: offsets {[_name(k) for k in named]} score"
+        f" {[scores[k] for k in named]} against {scores[best]} (facet edges shown less not"
+        f" shown, margin {margin:.0f}), and the prior ({prior_sigma_m:.1f} m) cannot tell"
+        " them apart", scores, offset_m, tied_offsets,
+    )  # fmt: skip
 
 
 def _name(key: float) -> int | float:
