@@ -228,7 +228,7 @@ def measure_edges(
         prof = _strip_mean(sample_profiles, image, centres[narrow], normals[narrow], s)
         res = measure_gap_lines(prof, s, gaps[narrow], search_px, config)
         offset[narrow], contrast[narrow], valid[narrow] = res.offset_px, res.contrast, res.valid
-        shown[narrow] = res.shown()
+        shown[narrow] = res.shown_contrast
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
             # A gap lit between its two facets' levels (a staircase: sunlit ground or the
@@ -265,7 +265,7 @@ def measure_edges(
         prof = _strip_mean(sample_profiles, image, centres[step], normals[step], s)
         res = measure_steps(prof, s, search_px, config, gaps[step])
         offset[step], contrast[step], valid[step] = res.offset_px, res.contrast, res.valid
-        shown[step] = res.shown()
+        shown[step] = res.shown_contrast
         if fit_config.enabled:
             sf = s[:: fit_config.subsample]
             g = gaps[step]
@@ -497,7 +497,9 @@ def refine_corners(
     a, b, rms, n_in, sigma_a = (x.reshape(n, 2) for x in (a, b, rms, n_in, sigma_a))
     share = n_in / k
     # The profiles on the line that show the edge as the kind predicted.
-    shown = inlier.reshape(n, 2, k) & (meas.shown() >= config.min_contrast_sigma * noise_sigma)
+    shown = inlier.reshape(n, 2, k) & (
+        meas.shown_contrast >= config.min_contrast_sigma * noise_sigma
+    )
     edge_ok = (n_in >= config.min_inliers) & (share >= config.min_inlier_share)
 
     normal = query.edge_normal[:, :, 0, :]  # (N, 2, 2) at the sample nearest the corner

@@ -59,23 +59,19 @@ class EdgeOffsets:
     contrast : ndarray
         Grey-level depth of the gap line, or height of the step.
     valid : bool ndarray
-    shown_contrast : ndarray or None
+    shown_contrast : ndarray
         The contrast by which the edge is judged to show as its kind (edge support, the
-        evidence of the column test, recon.column_check), where it is judged otherwise
-        than ``contrast``: a gap's contrast where its centre dips below (or rises above)
-        both its sides by ``ProfileConfig.shape_share`` of it, else 0; a step's height
-        between its levels. A grid labelled a column off predicts a gap where the
+        evidence of the column test, recon.column_check): a gap's contrast where its
+        centre dips below (or rises above) both its sides by ``ProfileConfig.shape_share``
+        of it, else 0; a step's height between its levels (``contrast`` with
+        ``step_level_far_px`` 2.5 or less). A grid labelled a column off predicts a gap where the
         module's rim is and a rim where a gap is, and each passed for the other's edge.
     """
 
     offset_px: np.ndarray
     contrast: np.ndarray
     valid: np.ndarray
-    shown_contrast: np.ndarray | None = None
-
-    def shown(self) -> np.ndarray:
-        """Give ``shown_contrast``, or ``contrast`` where it is not set."""
-        return self.contrast if self.shown_contrast is None else self.shown_contrast
+    shown_contrast: np.ndarray
 
 
 def sample_profiles(
@@ -344,7 +340,7 @@ def _run_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     ordered = np.sort(block, axis=1)
     rows = np.arange(len(values))
     lower = ordered[rows, np.maximum(count - 1, 0) // 2]
-    upper = ordered[rows, np.maximum(count, 1) // 2 - (count == 0)]
+    upper = ordered[rows, np.minimum(count // 2, width - 1)]
     out = np.where(count % 2 == 1, lower, (lower + upper) / 2)
     return np.where(count > 0, out, np.nan)
 

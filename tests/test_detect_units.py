@@ -85,13 +85,13 @@ def test_a_line_is_no_step_and_a_step_no_line(noise):
     widths = np.full(len(edge), gap)
 
     def gap_shows(profiles):
-        return (measure_gap_lines(profiles, s, widths, 4.0, config).shown() > 0).mean()
+        return (measure_gap_lines(profiles, s, widths, 4.0, config).shown_contrast > 0).mean()
 
     assert gap_shows(line) > 0.95 and gap_shows(bright) > 0.95
     assert gap_shows(step) < 0.05 and gap_shows(stair) < 0.05
     # A step's height between its levels: the step's own (120), none on a line's flank.
-    assert np.median(measure_steps(step, s, 4.0, config).shown()) > 100
-    assert np.median(measure_steps(line, s, 4.0, config).shown()) < 20
+    assert np.median(measure_steps(step, s, 4.0, config).shown_contrast) > 100
+    assert np.median(measure_steps(line, s, 4.0, config).shown_contrast) < 20
     # The shape is a word on the ids only: the edges are found as before.
     assert measure_gap_lines(step, s, widths, 4.0, config).valid.mean() > 0.95
 
@@ -423,10 +423,10 @@ def test_a_thin_gap_line_shows_no_step_height():
     profiles = np.stack([line, step])
     single = measure_steps(profiles, s, 2.5, ProfileConfig(step_level_far_px=0.0))
     levels = measure_steps(profiles, s, 2.5, ProfileConfig())
-    np.testing.assert_array_equal(single.shown(), single.contrast)
+    np.testing.assert_array_equal(single.shown_contrast, single.contrast)
     assert single.contrast[0] > 50.0
-    assert levels.shown()[0] < 5.0
-    assert 125.0 < levels.shown()[1] <= single.shown()[1] < 141.0
+    assert levels.shown_contrast[0] < 5.0
+    assert 125.0 < levels.shown_contrast[1] <= single.shown_contrast[1] < 141.0
     # Where the edge lies, and the contrast its measurement is judged by, stay as they were.
     np.testing.assert_array_equal(levels.contrast, single.contrast)
     np.testing.assert_array_equal(levels.offset_px, single.offset_px)
