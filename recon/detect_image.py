@@ -56,7 +56,7 @@ from recon.column_check import (
 )
 from recon.cross_check import cross_check
 from recon.design import TroughDesign
-from recon.measure_pass import contour_pass, measure_pass, quick
+from recon.measure_pass import Pass, contour_pass, measure_pass, quick
 from recon.no_prior import NoPriorConfig, pose_without_prior
 from recon.predict import PredictConfig, Prediction, predict
 from recon.transforms import Rigid3
@@ -73,6 +73,18 @@ class DetectConfig:
     corners: CornerConfig = field(default_factory=CornerConfig)
     confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
     search_px: tuple[float, ...] = (8.0, 2.5)  # window of each measuring pass
+    # A pass before the last is read again at its window while its refit moves the corners
+    # by more than this share of the window (median over those it predicted), at most
+    # repeat_passes more times. From et150-hard's coarse poses (7 px off at the median,
+    # 30 px at the far end) one 8 px pass can leave the pose 4 px off; the 2.5 px pass then
+    # finds misreads that fit it. Over seven variants of its views (flat mirrors, no noise,
+    # JPEG 95, no clouds, no motion blur, high sun; 4 views each) that gave 9 corners 3.4
+    # to 4 px off (at confidences up to 0.97); with the repeats none, and 7 % more corners
+    # (1850 -> 1988). Orbit's and lawnmower's corners are unchanged, small-fast's p95 0.48
+    # -> 0.39 px (one view repeats), et150-hard's 16 views 47.2 -> 46.4 % recall, p95 1.02
+    # -> 1.00 px.
+    repeat_move_share: float = 0.25
+    repeat_passes: int = 3
     huber_px: float = 0.7  # PnP residuals beyond weigh less (shadowed, misread corners)
     max_pnp_rms_px: float = 1.2  # a worse fit means the grid ids are not trusted
     min_found_share: float = 0.3  # of predicted corners (many may be hidden by the receiver)
@@ -118,6 +130,10 @@ class DetectConfig:
             An unknown key, or a threshold out of its range (the message names it).
         """
         out = settings_from_dict(cls, data, "detection config")
+        if out.repeat_passes < 0 or out.repeat_move_share <= 0:
+            raise ValueError(
+                "detection config: repeat_passes must be >= 0 and repeat_move_share positive"
+            )
         for name in ("min_confidence", "start_found_share"):
             if not 0.0 <= getattr(out, name) <= 1.0:
                 raise ValueError(f"detection config: {name} must be in [0, 1]")
@@ -209,7 +225,8 @@ def _start(
     config: DetectConfig,
 ) -> _Start | str:  # fmt: skip
     """Give the pose after the contour pass and the measuring passes but the last (quick:
-    centroids only), or why there is none."""
+    centroids only; each read again while its refit moves the corners much), or why there
+    is none."""
     pred = None  # what ``pose`` predicts, when the contour pass kept it as it was
     if config.contour_pass:
         # The study's corner finding first: from contours in regions sized from the
@@ -233,14 +250,27 @@ def _start(
     if not config.search_px:
         return "no measuring pass configured"
     for search in config.search_px[:-1]:
-        result = measure_pass(
-            grey.full, camera, design, pose, search, noise, quick(config.corners),
-            config.predict, config.huber_px, pred,
-        )  # fmt: skip
-        if result.pose is None:
-            return _NO_POSE
-        pose, pred = result.pose, None
+        # Read again at this window while the refit still moves the corners much: a
+        # narrower window about a pose still pixels off finds what fits that pose.
+        for _ in range(1 + config.repeat_passes):
+            result = measure_pass(
+                grey.full, camera, design, pose, search, noise, quick(config.corners),
+                config.predict, config.huber_px, pred,
+            )  # fmt: skip
+            if result.pose is None:
+                return _NO_POSE
+            pose, pred = result.pose, None
+            if _moved_px(camera, result) <= config.repeat_move_share * search:
+                break
     return _Start(pose, pred)
+
+
+def _moved_px(camera: Camera, result: Pass) -> float:
+    """Give how far (px, median) a pass's refit moved the corners it predicted."""
+    if len(result.pred) == 0:
+        return 0.0
+    after = camera.project_world(result.pred.points_world, result.pose)
+    return float(np.median(np.linalg.norm(after - result.pred.query.uv_px, axis=1)))
 
 
 _NO_POSE = "no trough found: too few corners for a pose"

@@ -280,6 +280,8 @@ def test_job_config_file(tmp_path):
         ("[detection.predict]\nborder_along_px = -1.0\n", r"border_along_px must be >= 0"),
         ("[detection.corners.profile]\nshape_share = 2.0\n", r"shape_share must be in"),
         ("[detection.columns]\nshifts = 0\n", r"shifts and min_count must be >= 1"),
+        ("[detection]\nrepeat_passes = -1\n", r"repeat_passes must be >= 0"),
+        ("[detection]\nrepeat_move_share = 0.0\n", r"repeat_move_share positive"),
     ):
         (tmp_path / "bad.toml").write_text(table)
         with pytest.raises(InputError, match=match):
