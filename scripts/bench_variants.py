@@ -1,0 +1,111 @@
+"""Detection on et150-hard's views under other conditions: the failures a preset hides.
+
+et150-hard's geometry (its facets, flight and camera) with one or more of its conditions
+changed: flat mirrors (no bending or slope error: the sky reflected alike across a facet,
+its gaps faint), no noise at all, JPEG 95, no clouds, no motion blur, a high sun. Each
+renders (once) into out/bench_variants/<variant>/ four of the preset's views, 2, 5, 9 and
+12, and is scored as bench_detect scores a preset: ``variants_detect_px_median``,
+``_p95``, ``_recall`` (visible corners found with the right id) and ``_wrong_ids`` per
+variant. A change to the conditions moves every view's poses, so a corner read to fit a
+pose still pixels off (the class of failure these found) shows up here first.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from recon.detect_image import detect_image
+from scenes.config import load_scene
+from scenes.scene import build_scene, corner_truth, is_wrong_id, render_image
+
+log = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parent.parent / "out" / "bench_variants"
+BASE = "et150-hard"
+VIEWS = (2, 5, 9, 12)
+_QUIET = {"noise": 0.0, "shot_noise": 0.0}
+_CLEAR = {"motion_blur_px": 0.0, "soiling": 0.0, "jpeg_quality": 95, **_QUIET}
+_FLAT = {"bending_sigma": 0.0, "slope_sigma_mrad": 0.0}
+# name: (conditions, errors) changed from the preset's
+VARIANTS = {
+    "flat-mirrors": ({}, _FLAT),
+    "clear-flat": (_CLEAR, _FLAT),
+    "noise-free": (_QUIET, {}),
+    "jpeg95": ({"jpeg_quality": 95}, {}),
+    "no-clouds": ({"clouds": 0.0}, {}),
+    "no-motion-blur": ({"motion_blur_px": 0.0}, {}),
+    "high-sun": ({"sun_elevation_deg": 58.0, "clouds": 0.0}, {}),
+}
+
+
+def variant_scene(name: str):
+    """Give et150-hard's scene with the conditions and errors of variant ``name``."""
+    config, folder = load_scene(BASE)
+    conditions, errors = VARIANTS[name]
+    config = replace(
+        config,
+        name=f"{BASE}-{name}",
+        conditions=replace(config.conditions, **conditions),
+        errors=replace(config.errors, **errors),
+    )
+    return build_scene(config, folder)
+
+
+def _score(name: str) -> dict:
+    scene = variant_scene(name)
+    errs, found, visible, wrong = [], 0, 0, 0
+    for i in VIEWS:
+        path = ROOT / name / scene.image_names[i]
+        if not path.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(render_image(scene, i))
+        result = detect_image(
+            path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[i]
+        )
+        truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, i)}
+        visible += sum(d["visible"] for d in truth.values())
+        obs = result.observations
+        for j in range(len(obs)):
+            d = truth[(int(obs.row[j]), int(obs.col[j]), int(obs.corner[j]))]
+            if is_wrong_id(obs.uv_px[j], d["u"], d["v"]):
+                wrong += 1
+                log.warning(
+                    "%s %s: corner %s reported %.1f px from its truth (confidence %.2f)",
+                    name, path.name, (d["row"], d["col"], d["corner"]),
+                    np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"]),
+                    obs.confidence[j],
+                )  # fmt: skip
+            elif d["visible"]:
+                found += 1
+                errs.append(float(np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"])))
+    return {
+        "median": round(float(np.median(errs)), 3) if errs else None,
+        "p95": round(float(np.percentile(errs, 95)), 3) if errs else None,
+        "recall": round(found / max(visible, 1), 3),
+        "wrong": wrong,
+    }
+
+
+def run() -> dict:
+    """Give the detection figures per variant."""
+    out: dict[str, dict] = {
+        f"variants_detect_{k}": {} for k in ("px_median", "px_p95", "recall", "wrong_ids")
+    }
+    for name in VARIANTS:
+        r = _score(name)
+        out["variants_detect_px_median"][name] = r["median"]
+        out["variants_detect_px_p95"][name] = r["p95"]
+        out["variants_detect_recall"][name] = r["recall"]
+        out["variants_detect_wrong_ids"][name] = r["wrong"]
+    return out
+
+
+if __name__ == "__main__":
+    import json
+
+    logging.basicConfig(level=logging.INFO)
+    print(json.dumps(run(), indent=1))
