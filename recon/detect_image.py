@@ -130,7 +130,7 @@ class DetectConfig:
             An unknown key, or a threshold out of its range (the message names it).
         """
         out = settings_from_dict(cls, data, "detection config")
-        if out.repeat_passes < 0 or out.repeat_move_share <= 0:
+        if out.repeat_passes < 0 or not out.repeat_move_share > 0:
             raise ValueError(
                 "detection config: repeat_passes must be >= 0 and repeat_move_share positive"
             )
@@ -252,23 +252,26 @@ def _start(
     for search in config.search_px[:-1]:
         # Read again at this window while the refit still moves the corners much: a
         # narrower window about a pose still pixels off finds what fits that pose.
-        for _ in range(1 + config.repeat_passes):
+        for repeat in range(1 + config.repeat_passes):
             result = measure_pass(
                 grey.full, camera, design, pose, search, noise, quick(config.corners),
                 config.predict, config.huber_px, pred,
             )  # fmt: skip
             if result.pose is None:
-                return _NO_POSE
+                if repeat == 0:
+                    return _NO_POSE
+                break  # a repeat that finds too few corners leaves the pose it started from
             pose, pred = result.pose, None
             if _moved_px(camera, result) <= config.repeat_move_share * search:
                 break
+        else:
+            log.debug("the %.1f px passes did not settle in %d", search, 1 + config.repeat_passes)
     return _Start(pose, pred)
 
 
 def _moved_px(camera: Camera, result: Pass) -> float:
-    """Give how far (px, median) a pass's refit moved the corners it predicted."""
-    if len(result.pred) == 0:
-        return 0.0
+    """Give how far (px, median) a pass's refit moved the corners it predicted (a pass
+    with a pose has corners: it needed them for the refit)."""
     after = camera.project_world(result.pred.points_world, result.pose)
     return float(np.median(np.linalg.norm(after - result.pred.query.uv_px, axis=1)))
 

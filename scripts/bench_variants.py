@@ -1,13 +1,17 @@
 """Detection on et150-hard's views under other conditions: the failures a preset hides.
 
-et150-hard's geometry (its facets, flight and camera) with one or more of its conditions
-changed: flat mirrors (no bending or slope error: the sky reflected alike across a facet,
-its gaps faint), no noise at all, JPEG 95, no clouds, no motion blur, a high sun. Each
-renders (once) into out/bench_variants/<variant>/ four of the preset's views, 2, 5, 9 and
-12, and is scored as bench_detect scores a preset: ``variants_detect_px_median``,
+et150-hard's geometry (its facets, flight and camera) under seven other sets of
+conditions: flat mirrors (no bending or slope error: the sky reflected alike across a
+facet, its gaps faint); the same with a clear picture (no motion blur, soiling or noise,
+JPEG 95); no noise at all; JPEG 95; no clouds; no motion blur; a high sun (58 degrees, no
+clouds). Each renders (once: the first run of ``make bench`` renders 28 views of 20 MP,
+about 7 minutes) into out/bench_variants/<variant>/ four of the preset's views, 2, 5, 9
+and 12, and is scored as bench_detect scores a preset: ``variants_detect_px_median``,
 ``_p95``, ``_recall`` (visible corners found with the right id) and ``_wrong_ids`` per
-variant. A change to the conditions moves every view's poses, so a corner read to fit a
-pose still pixels off (the class of failure these found) shows up here first.
+variant. The pictures change, so the detector's passes take other paths from the same
+priors: a corner read to fit a pose still pixels off (the failure these found: 9 corners
+3.4 to 4 px off before the passes were read again until they settled) shows up here
+first. The renders are cached by variant name: delete the folder after changing one.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import numpy as np
 
 from recon.detect_image import detect_image
 from scenes.config import load_scene
-from scenes.scene import build_scene, corner_truth, is_wrong_id, render_image
+from scenes.scene import Scene, build_scene, corner_truth, is_wrong_id, render_image
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +46,7 @@ VARIANTS = {
 }
 
 
-def variant_scene(name: str):
+def variant_scene(name: str) -> Scene:
     """Give et150-hard's scene with the conditions and errors of variant ``name``."""
     config, folder = load_scene(BASE)
     conditions, errors = VARIANTS[name]

@@ -259,10 +259,10 @@ def test_a_start_that_finds_few_of_its_corners_tries_the_next_column(
     assert len(found["errs"]) >= 0.8 * found["visible"]
 
 
-def _start_pose_error_px(scene, grey, start: Rigid3, repeat_passes: int, monkeypatch):
+def _start_pose_error_px(scene, grey, start: Rigid3, repeat_passes: int, monkeypatch, **settings):
     """Give the median distance (px) at which the pose after the passes before the last,
-    from ``start``, draws the design's corners from where the true pose does, and the
-    passes run."""
+    from ``start`` (``settings`` over the detector's), draws the design's corners from where
+    the true pose does, and the windows of the passes run."""
     import recon.detect_image as detect_module
 
     passes = []
@@ -273,7 +273,7 @@ def _start_pose_error_px(scene, grey, start: Rigid3, repeat_passes: int, monkeyp
         return real(*args, **kwargs)
 
     monkeypatch.setattr(detect_module, "measure_pass", counted)
-    config = replace(config_for(scene), contour_pass=False, repeat_passes=repeat_passes)
+    config = replace(config_for(scene), contour_pass=False, repeat_passes=repeat_passes, **settings)
     start_pass = detect_module._start(
         grey, scene.camera, scene.design, start, noise_sigma(grey.full), config
     )
@@ -286,25 +286,26 @@ def _start_pose_error_px(scene, grey, start: Rigid3, repeat_passes: int, monkeyp
 
 def test_a_pass_is_read_again_while_its_refit_moves_the_corners(monkeypatch):
     # A start 7.6 px off at the median (15 px at the far corner, a turn of 1 degree): one
-    # 8 px pass leaves the pose 0.18 px off; read again, it is as close as from a start
-    # 2.6 px off (0.09 px: the quick passes read centroids). From the true pose the first
-    # pass hardly moves it, and is not repeated.
+    # 8 px pass leaves the pose 0.18 px off; read again, it is as close as one pass from
+    # the true pose leaves it (0.09 px: the quick passes read centroids), and that pass,
+    # which hardly moves the pose, is not repeated.
     scene = small_scene()
     grey = grey_from_bytes(render_image(scene, 0), "view 0")
     true = scene.cam_from_world[0]
     turn = Rotation.from_rotvec(np.radians([1.0, -0.7, 0.2])).as_matrix() @ true.rotation
-    near = Rigid3(turn, true.translation)
     far = Rigid3(turn, true.translation + np.array([0.01, -0.01, 0.0]))
-    _, passes = _start_pose_error_px(scene, grey, true, 3, monkeypatch)
+    true_px, passes = _start_pose_error_px(scene, grey, true, 3, monkeypatch)
     assert passes == [8.0]
-    near_px, _ = _start_pose_error_px(scene, grey, near, 3, monkeypatch)
+    assert 0.05 < true_px < 0.12
     once_px, passes = _start_pose_error_px(scene, grey, far, 0, monkeypatch)
     assert passes == [8.0]
     again_px, passes = _start_pose_error_px(scene, grey, far, 3, monkeypatch)
     assert passes == [8.0, 8.0]
-    assert 0.05 < near_px < 0.12
-    assert abs(again_px - near_px) < 0.02
+    assert abs(again_px - true_px) < 0.02
     assert once_px > 1.5 * again_px
+    # With a cap of one repeat that the pose would need more of, the window stops there.
+    _, passes = _start_pose_error_px(scene, grey, far, 1, monkeypatch, repeat_move_share=1e-6)
+    assert passes == [8.0, 8.0]
 
 
 @pytest.mark.parametrize("prior_sigma_m", [2.0, 3.0, 5.0])
