@@ -49,6 +49,7 @@ from recon.clicks import CLICK_METHOD, pose_from_clicks
 from recon.coarse_pose import CoarseConfig, coarse_pose
 from recon.column_check import (
     ColumnConfig,
+    ColumnVerdict,
     column_pitch_m,
     column_verdict,
     moved_along_y,
@@ -415,6 +416,39 @@ def _from_prior(
     coarse = coarse_pose(grey.reduced, grey.factor, camera, design, prior, coarse_config)
     if coarse.pose is None:
         return coarse.message
+    best = _best_start(grey, camera, design, coarse.pose, noise, config)
+    if isinstance(best, str):
+        return best
+    start, probe = best
+    # Labellings are scored on whole edges: an edge cut by the border shows less of itself
+    # under one labelling than another by where the border falls, not by the ids.
+    whole_edges = replace(config.predict, border_edge_min_px=0.0)
+    verdict = column_verdict(
+        grey.full, camera, design, probe[0], prior, config.prior_sigma_m, noise, config.columns,
+        whole_edges, quick(config.corners),
+    )  # fmt: skip
+    if verdict.ambiguous and verdict.tied_offsets_m:
+        return _tied(grey, camera, design, start, probe, verdict, noise, config, name)
+    if verdict.ambiguous:
+        return verdict.message
+    if verdict.offset_m != 0.0:
+        log.debug("%s: grid moved by %d columns", name, verdict.shift)
+        moved = moved_along_y(probe[0], verdict.offset_m)
+        return _fine(grey, camera, design, moved, noise, config)
+    return _report(grey, camera, design, start, noise, config, probe[2])
+
+
+def _best_start(
+    grey: GreyImage, camera: Camera, design: TroughDesign, coarse: Rigid3, noise: float,
+    config: DetectConfig,
+) -> tuple[_Start, tuple[Rigid3, Prediction, CornerMeasurements]] | str:  # fmt: skip
+    """Give the start of the reported pass from the coarse pose (or a column either side)
+    and the probe: its last pass read without the long stretch; or why there is none.
+
+    The column test needs a good pose (its scores follow it: from centroids alone,
+    et150-lawnmower's view 15 tied), not the reported corners: the probe gives it. The long
+    stretch, twice the cost of the rest, is read once, for the labelling the test keeps.
+    """
     # A coarse pose a column off leaves a column of predictions on the ground, and a small
     # trough may then have too few corners left for a pose: try the neighbours too.
     pitch = column_pitch_m(design)
@@ -422,14 +456,10 @@ def _from_prior(
     why = "no start"
     best: tuple[float, _Start, tuple[Rigid3, Prediction, CornerMeasurements]] | None = None
     for k in (0, -1, 1) if pitch > 0 else (0,):
-        start = _start(grey, camera, design, shifted(coarse.pose, k, pitch), noise, config)
+        start = _start(grey, camera, design, shifted(coarse, k, pitch), noise, config)
         if isinstance(start, str):
             why = start
             continue
-        # The column test needs a good pose (its scores follow it: from centroids alone,
-        # et150-lawnmower's view 15 tied), not the reported corners: the last pass
-        # without the long stretch gives it. The long stretch, twice the cost of the rest,
-        # is read once, for the labelling the test keeps.
         probe = _last_pass(grey, camera, design, start, noise, config, short_stretch)
         if isinstance(probe, str):
             why = probe
@@ -447,38 +477,30 @@ def _from_prior(
         return why
     _, start, probe = best
     # The reported pass starts where the probe did, and takes its prediction.
-    start = replace(start, pred=probe[1])
-    # Labellings are scored on whole edges: an edge cut by the border shows less of itself
-    # under one labelling than another by where the border falls, not by the ids.
-    whole_edges = replace(config.predict, border_edge_min_px=0.0)
-    verdict = column_verdict(
-        grey.full, camera, design, probe[0], prior, config.prior_sigma_m, noise, config.columns,
-        whole_edges, quick(config.corners),
-    )  # fmt: skip
-    if verdict.ambiguous and verdict.tied_offsets_m:
-        # The tied labellings are measured from the labelling already measured (no
-        # move), its long stretch read as a verdict that keeps it would; where that one is
-        # not tied, only the probe's pose is asked for (to move from).
-        fine = (
-            _report(grey, camera, design, start, noise, config, probe[2])
-            if 0.0 in verdict.tied_offsets_m
-            else probe
-        )
-        if isinstance(fine, str):
-            return fine
-        return _Tied(
-            verdict.message,
-            _tied_alternatives(
-                grey, camera, design, fine, verdict.tied_offsets_m, noise, config, name
-            ),
-        )  # fmt: skip
-    if verdict.ambiguous:
-        return verdict.message
-    if verdict.offset_m != 0.0:
-        log.debug("%s: grid moved by %d columns", name, verdict.shift)
-        moved = moved_along_y(probe[0], verdict.offset_m)
-        return _fine(grey, camera, design, moved, noise, config)
-    return _report(grey, camera, design, start, noise, config, probe[2])
+    return replace(start, pred=probe[1]), probe
+
+
+def _tied(
+    grey: GreyImage, camera: Camera, design: TroughDesign, start: _Start,
+    probe: tuple[Rigid3, Prediction, CornerMeasurements], verdict: ColumnVerdict,
+    noise: float, config: DetectConfig, name: str,
+) -> _Tied | str:  # fmt: skip
+    """Give an ambiguous image's corners under each of ``verdict``'s tied labellings, or
+    why the one already measured gave none."""
+    # The tied labellings are measured from the labelling already measured (no move), its
+    # long stretch read as a verdict that keeps it would; where that one is not tied, only
+    # the probe's pose is asked for (to move from).
+    fine = (
+        _report(grey, camera, design, start, noise, config, probe[2])
+        if 0.0 in verdict.tied_offsets_m
+        else probe
+    )
+    if isinstance(fine, str):
+        return fine
+    alternatives = _tied_alternatives(
+        grey, camera, design, fine, verdict.tied_offsets_m, noise, config, name
+    )
+    return _Tied(verdict.message, alternatives)
 
 
 def _tied_alternatives(
