@@ -4,14 +4,16 @@ et150-hard's geometry (its facets, flight and camera) under seven other sets of
 conditions: flat mirrors (no bending or slope error: the sky reflected alike across a
 facet, its gaps faint); the same with a clear picture (no motion blur, soiling or noise,
 JPEG 95); no noise at all; JPEG 95; no clouds; no motion blur; a high sun (58 degrees, no
-clouds). Each renders (once: the first run of ``make bench`` renders 28 views of 20 MP,
-about 7 minutes) into out/bench_variants/<variant>/ four of the preset's views, 2, 5, 9
-and 12, and is scored as bench_detect scores a preset: ``variants_detect_px_median``,
-``_p95``, ``_recall`` (visible corners found with the right id) and ``_wrong_ids`` per
-variant. The pictures change, so the detector's passes take other paths from the same
-priors: a corner read to fit a pose still pixels off (the failure these found: 9 corners
-3.4 to 4 px off before the passes were read again until they settled) shows up here
-first. The renders are cached by variant name: delete the folder after changing one.
+clouds); and the preset itself drawn with two other seeds (other facets, other random
+oblique viewpoints: some nearly edge-on). Each renders (once: the first run of ``make
+bench`` renders 36 views of 20 MP, about 9 minutes) into out/bench_variants/<variant>/
+four of the preset's views, 2, 5, 9 and 12, and is scored as bench_detect scores a
+preset: ``variants_detect_px_median``, ``_p95``, ``_recall`` (visible corners found with
+the right id) and ``_wrong_ids`` per variant. The pictures change, so the detector's
+passes take other paths from the same priors: a corner read to fit a pose still pixels off
+(the failure these found: 9 corners 3.4 to 4 px off before the passes were read again
+until they settled) shows up here first. The renders are cached by variant name: delete
+the folder after changing one.
 """
 
 from __future__ import annotations
@@ -34,25 +36,28 @@ VIEWS = (2, 5, 9, 12)
 _QUIET = {"noise": 0.0, "shot_noise": 0.0}
 _CLEAR = {"motion_blur_px": 0.0, "soiling": 0.0, "jpeg_quality": 95, **_QUIET}
 _FLAT = {"bending_sigma": 0.0, "slope_sigma_mrad": 0.0}
-# name: (conditions, errors) changed from the preset's
+# name: (conditions, errors, seed) changed from the preset's (None: its seed)
 VARIANTS = {
-    "flat-mirrors": ({}, _FLAT),
-    "clear-flat": (_CLEAR, _FLAT),
-    "noise-free": (_QUIET, {}),
-    "jpeg95": ({"jpeg_quality": 95}, {}),
-    "no-clouds": ({"clouds": 0.0}, {}),
-    "no-motion-blur": ({"motion_blur_px": 0.0}, {}),
-    "high-sun": ({"sun_elevation_deg": 58.0, "clouds": 0.0}, {}),
+    "flat-mirrors": ({}, _FLAT, None),
+    "clear-flat": (_CLEAR, _FLAT, None),
+    "noise-free": (_QUIET, {}, None),
+    "jpeg95": ({"jpeg_quality": 95}, {}, None),
+    "no-clouds": ({"clouds": 0.0}, {}, None),
+    "no-motion-blur": ({"motion_blur_px": 0.0}, {}, None),
+    "high-sun": ({"sun_elevation_deg": 58.0, "clouds": 0.0}, {}, None),
+    "seed-153": ({}, {}, 153),
+    "seed-154": ({}, {}, 154),
 }
 
 
 def variant_scene(name: str) -> Scene:
     """Give et150-hard's scene with the conditions and errors of variant ``name``."""
     config, folder = load_scene(BASE)
-    conditions, errors = VARIANTS[name]
+    conditions, errors, seed = VARIANTS[name]
     config = replace(
         config,
         name=f"{BASE}-{name}",
+        seed=config.seed if seed is None else seed,
         conditions=replace(config.conditions, **conditions),
         errors=replace(config.errors, **errors),
     )
