@@ -1,9 +1,14 @@
-"""The whole job on a collector flight against its truth: canting, corners, images used.
+"""The whole job on two flights against their truth: canting, corners, images used.
 
-Renders et150-lawnmower once into out/scenes/ (three ET-150 modules, 16 views at 10 to
-12 m in two strips, priors about 2 m off: each image shows only part of the collector, so
-its ids rest on the prior and on the rest of the flight), then runs the job as
-``troughscan reconstruct`` would (one worker, no cache) and scores it against truth.json.
+Renders each once into out/scenes/ and runs the job as ``troughscan reconstruct`` would
+(one worker, no cache), scored against truth.json:
+
+- et150-lawnmower (``flight_*``): three ET-150 modules, 16 views at 10 to 12 m in two
+  strips, priors about 2 m off: each image shows only part of the collector, so its ids
+  rest on the prior and on the rest of the flight;
+- et150-hard (``flight_hard``, the same figures): one module on a bad day, 16 random
+  oblique views (low sun, motion blur, strong distortion, heavy noise and JPEG), the
+  hardest flight the presets give.
 """
 
 from __future__ import annotations
@@ -26,14 +31,22 @@ from recon.job import Parallel
 from scenes.scene import is_wrong_id
 
 SCENE = "et150-lawnmower"
+HARD_SCENE = "et150-hard"
 
 
 def run() -> dict:
     """Give flight_canting_rmse_mrad, flight_canting_z_score, flight_corners_rms_mm, the
     images used, settled by the flight (recon.tied_ids) and left out, the wrong ids among
-    the observations the reconstruction used, and the time."""
+    the observations the reconstruction used, and the time, of et150-lawnmower; and the
+    same of et150-hard under ``flight_hard``."""
     logging.getLogger("recon").setLevel(logging.ERROR)
-    folder = rendered(SCENE)
+    hard = _flight(HARD_SCENE)
+    return {**_flight(SCENE), "flight_hard": {k[len("flight_") :]: v for k, v in hard.items()}}
+
+
+def _flight(scene: str) -> dict:
+    """Give the figures of the whole job on ``scene``'s flight, keyed flight_*."""
+    folder = rendered(scene)
     truth = json.loads((folder / "truth.json").read_text())
     images = list_images(folder / "images")
     camera = load_camera(folder / "camera.json")
@@ -63,7 +76,7 @@ def run() -> dict:
         wrong += is_wrong_id(obs.uv_px[j], *true_px.get(key, (None, None)))
     tied = rec.stats.get("tied_ids", {"settled": [], "left_out": []})
     return {
-        "flight_scene": SCENE,
+        "flight_scene": scene,
         "flight_canting_rmse_mrad": score["canting_rmse_mrad"],
         "flight_canting_z_score": score["canting_z_score_rms"],
         "flight_corners_rms_mm": round(score["corners_rms_mm"], 3),
