@@ -78,12 +78,13 @@ class DetectConfig:
     # by more than this share of the window (median over those it predicted), at most
     # repeat_passes more times. From et150-hard's coarse poses (7 px off at the median,
     # 30 px at the far end) one 8 px pass can leave the pose 4 px off; the 2.5 px pass then
-    # finds misreads that fit it. Over seven variants of its views (flat mirrors, no noise,
-    # JPEG 95, no clouds, no motion blur, high sun; 4 views each) that gave 9 corners 3.4
-    # to 4 px off (at confidences up to 0.97); with the repeats none, and 7 % more corners
-    # (1850 -> 1988). Orbit's and lawnmower's corners are unchanged, small-fast's p95 0.48
-    # -> 0.39 px (one view repeats), et150-hard's 16 views 47.2 -> 46.4 % recall, p95 1.02
-    # -> 1.00 px.
+    # finds misreads that fit it. Over seven variants of its conditions (scripts/
+    # bench_variants.py; 4 views each) that gave 9 corners 3.4 to 4 px off (at confidences
+    # up to 0.97); with the repeats none, and 7 % more corners (1850 -> 1988). Orbit's and
+    # lawnmower's corners are unchanged, small-fast's p95 0.48 -> 0.39 px (one view
+    # repeats), et150-hard's 16 views 47.2 -> 46.4 % recall, p95 1.02 -> 1.00 px. Its
+    # flight lost one view (its labellings no longer settle) and a few rim-row corners
+    # moved: canting 0.84 / 1.10 -> 1.09 / 1.72 mrad (bench_flight's flight_hard).
     repeat_move_share: float = 0.25
     repeat_passes: int = 3
     huber_px: float = 0.7  # PnP residuals beyond weigh less (shadowed, misread corners)

@@ -303,7 +303,7 @@ def test_a_pass_is_read_again_while_its_refit_moves_the_corners(monkeypatch):
     assert passes == [8.0, 8.0]
     assert abs(again_px - true_px) < 0.02
     assert once_px > 1.5 * again_px
-    # With a cap of one repeat that the pose would need more of, the window stops there.
+    # A window that never settles (every move counts as large) stops at its cap.
     _, passes = _start_pose_error_px(scene, grey, far, 1, monkeypatch, repeat_move_share=1e-6)
     assert passes == [8.0, 8.0]
 
