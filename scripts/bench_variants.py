@@ -51,7 +51,7 @@ VARIANTS = {
 
 
 def variant_scene(name: str) -> Scene:
-    """Give et150-hard's scene with the conditions and errors of variant ``name``."""
+    """Give et150-hard's scene with the conditions, errors and seed of variant ``name``."""
     config, folder = load_scene(BASE)
     conditions, errors, seed = VARIANTS[name]
     config = replace(
@@ -80,17 +80,18 @@ def _score(name: str) -> dict:
         obs = result.observations
         for j in range(len(obs)):
             d = truth[(int(obs.row[j]), int(obs.col[j]), int(obs.corner[j]))]
+            in_view = d["u"] is not None
+            err_px = float(np.hypot(*(obs.uv_px[j] - [d["u"], d["v"]]))) if in_view else np.inf
             if is_wrong_id(obs.uv_px[j], d["u"], d["v"]):
                 wrong += 1
                 log.warning(
                     "%s %s: corner %s reported %.1f px from its truth (confidence %.2f)",
-                    name, path.name, (d["row"], d["col"], d["corner"]),
-                    np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"]),
+                    name, path.name, (d["row"], d["col"], d["corner"]), err_px,
                     obs.confidence[j],
                 )  # fmt: skip
             elif d["visible"]:
                 found += 1
-                errs.append(float(np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"])))
+                errs.append(err_px)
     return {
         "median": round(float(np.median(errs)), 3) if errs else None,
         "p95": round(float(np.percentile(errs, 95)), 3) if errs else None,
