@@ -304,6 +304,27 @@ def _band(s_px: np.ndarray, centre: np.ndarray, reach: np.ndarray) -> tuple[np.n
     return index, offsets[None, :] < count[:, None]
 
 
+def _run_block(
+    values: np.ndarray, mask: np.ndarray, pad_last: bool
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Give each row's run of masked (contiguous) samples of ``values`` (M, S) gathered
+    into a dense block (M, W), W the longest run, and each run's length (M,); None when no
+    row has one. A shorter run is padded with its last sample (``pad_last``) or with inf."""
+    count = mask.sum(axis=1)
+    width = int(count.max()) if len(count) else 0
+    if width == 0:
+        return None
+    start = np.argmax(mask, axis=1)
+    offsets = np.arange(width)[None, :]
+    if pad_last:
+        offsets = np.minimum(offsets, np.maximum(count - 1, 0)[:, None])
+    idx = np.clip(start[:, None] + offsets, 0, values.shape[1] - 1)
+    block = _take_rows(values, idx)
+    if not pad_last:
+        block = np.where(np.arange(width)[None, :] < count[:, None], block, np.inf)
+    return block, count
+
+
 def _window_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Give each row's median over its masked samples, a run of contiguous ones.
 
@@ -311,16 +332,11 @@ def _window_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     dense block first (rows whose run is shorter repeat its last sample, which moves a
     median of 12 by at most one rank).
     """
-    count = mask.sum(axis=1)
-    width = int(count.max()) if len(count) else 0
-    if width == 0:
+    runs = _run_block(values, mask, pad_last=True)
+    if runs is None:
         return np.full(len(values), np.nan)
-    start = np.argmax(mask, axis=1)
-    idx = start[:, None] + np.minimum(np.arange(width)[None, :], np.maximum(count - 1, 0)[:, None])
-    idx = np.clip(idx, 0, values.shape[1] - 1)
-    block = _take_rows(values, idx)
-    out = row_median(block)
-    return np.where(count > 0, out, np.nan)
+    block, count = runs
+    return np.where(count > 0, row_median(block), np.nan)
 
 
 def _run_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -329,18 +345,14 @@ def _run_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     shorter run padded past their end, where the median's ranks never reach. A step's
     sides are runs of 4 to 18 samples, and :func:`_window_median`'s padding with a run's
     last sample moved a short run's median by ranks."""
-    count = mask.sum(axis=1)
-    width = int(count.max()) if len(count) else 0
-    if width == 0:
+    runs = _run_block(values, mask, pad_last=False)
+    if runs is None:
         return np.full(len(values), np.nan)
-    start = np.argmax(mask, axis=1)
-    offsets = np.arange(width)[None, :]
-    idx = np.clip(start[:, None] + offsets, 0, values.shape[1] - 1)
-    block = np.where(offsets < count[:, None], _take_rows(values, idx), np.inf)
+    block, count = runs
     ordered = np.sort(block, axis=1)
     rows = np.arange(len(values))
     lower = ordered[rows, np.maximum(count - 1, 0) // 2]
-    upper = ordered[rows, np.minimum(count // 2, width - 1)]
+    upper = ordered[rows, np.minimum(count // 2, block.shape[1] - 1)]
     out = np.where(count % 2 == 1, lower, (lower + upper) / 2)
     return np.where(count > 0, out, np.nan)
 
