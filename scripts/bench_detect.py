@@ -44,9 +44,10 @@ VIEWS = {
 }
 
 
-def cached_view(scene, preset: str, index: int) -> Path:
-    """Give the path of view ``index`` of ``preset`` in ROOT, rendering it the first time."""
-    path = ROOT / preset / scene.image_names[index]
+def cached_view(scene, preset: str, index: int, root: Path = ROOT) -> Path:
+    """Give the path of view ``index`` of ``preset`` in ``root``, rendering it the first
+    time."""
+    path = root / preset / scene.image_names[index]
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(render_image(scene, index))

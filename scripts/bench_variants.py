@@ -26,7 +26,10 @@ import numpy as np
 
 from recon.detect_image import detect_image
 from scenes.config import load_scene
-from scenes.scene import Scene, build_scene, corner_truth, is_wrong_id, render_image
+from scenes.scene import Scene, build_scene, corner_truth, is_wrong_id
+
+# A sibling script: run as scripts/bench_variants.py, scripts/ is on the path.
+from bench_detect import cached_view  # isort: skip
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +53,10 @@ VARIANTS = {
 }
 
 
+# bench.json's figure (variants_detect_<key>) and the score it comes from.
+_FIGURES = {"px_median": "median", "px_p95": "p95", "recall": "recall", "wrong_ids": "wrong"}
+
+
 def variant_scene(name: str) -> Scene:
     """Give et150-hard's scene with the conditions, errors and seed of variant ``name``."""
     config, folder = load_scene(BASE)
@@ -68,10 +75,7 @@ def _score(name: str) -> dict:
     scene = variant_scene(name)
     errs, found, visible, wrong = [], 0, 0, 0
     for i in VIEWS:
-        path = ROOT / name / scene.image_names[i]
-        if not path.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(render_image(scene, i))
+        path = cached_view(scene, name, i, ROOT)
         result = detect_image(
             path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[i]
         )
@@ -102,16 +106,11 @@ def _score(name: str) -> dict:
 
 def run() -> dict:
     """Give the detection figures per variant."""
-    out: dict[str, dict] = {
-        f"variants_detect_{k}": {} for k in ("px_median", "px_p95", "recall", "wrong_ids")
+    scores = {name: _score(name) for name in VARIANTS}
+    return {
+        f"variants_detect_{key}": {name: score[field] for name, score in scores.items()}
+        for key, field in _FIGURES.items()
     }
-    for name in VARIANTS:
-        r = _score(name)
-        out["variants_detect_px_median"][name] = r["median"]
-        out["variants_detect_px_p95"][name] = r["p95"]
-        out["variants_detect_recall"][name] = r["recall"]
-        out["variants_detect_wrong_ids"][name] = r["wrong"]
-    return out
 
 
 if __name__ == "__main__":
