@@ -145,6 +145,9 @@ class CornerMeasurements:
         contrast enough: a gap's as a line, a step's between its levels,
         detect.subpixel.EdgeOffsets.shown_contrast): evidence that the edge is there even
         where the corner is not measured.
+    blur_px : (N,) ndarray
+        The blurrier of the two edges: the median blur (1 sigma, px) the edge models
+        fitted to its kept profiles; NaN where none was fitted (centroids only).
     """
 
     uv_px: np.ndarray
@@ -155,6 +158,7 @@ class CornerMeasurements:
     contrast_sigma: np.ndarray
     shift_px: np.ndarray
     edge_support: np.ndarray
+    blur_px: np.ndarray
 
     def subset(self, index: np.ndarray) -> CornerMeasurements:
         """Give the corners ``index`` (bool mask or integer indices) alone."""
@@ -220,6 +224,7 @@ def measure_edges(
     offset = np.zeros(len(gaps))
     contrast = np.zeros(len(gaps))
     shown = np.zeros(len(gaps))
+    blur = np.full(len(gaps), np.nan)  # fitted blur where an edge model was fitted
     valid = np.zeros(len(gaps), bool)
     reach = search_px + config.line_margin_px + 4.0
     lut = linear_lut(fit_config.gamma)
@@ -253,6 +258,7 @@ def measure_edges(
                 fit, edge_px=np.where(taken, edge, fit.edge_px), ok=(fit.ok | taken) & ~dropped
             )
             offset[narrow] = np.where(fit.ok, fit.edge_px, res.offset_px)
+            blur[narrow] = np.where(fit.ok & ~taken, fit.sigma_px, np.nan)
             rescued = ~res.valid & fit.ok & (np.abs(fit.edge_px) <= search_px)
             valid[narrow] |= rescued
             # Its contrast is that of the facet's own edge: facet against gap, encoded.
@@ -279,6 +285,7 @@ def measure_edges(
             )
             fit = fit_window_profiles(lin, sf, window, res.offset_px, None, fit_config)
             edges = np.where(fit.ok, fit.edge_px, res.offset_px)
+            blur[step] = np.where(fit.ok, fit.sigma_px, np.nan)
             ok = fit.ok
             # An edge with a thin line along it (a shaded strip just outside the rim, the
             # receiver's reflection just inside) is read at the line's inner side, or its
@@ -302,7 +309,11 @@ def measure_edges(
                     valid[step] = valid_step
             offset[step] = np.where(ok, edges, res.offset_px)
     return EdgeOffsets(
-        offset.reshape(shape), contrast.reshape(shape), valid.reshape(shape), shown.reshape(shape)
+        offset.reshape(shape),
+        contrast.reshape(shape),
+        valid.reshape(shape),
+        shown.reshape(shape),
+        blur.reshape(shape),
     )
 
 
@@ -524,6 +535,10 @@ def refine_corners(
     # Median contrast of each edge's kept samples (0 where none is kept), the weaker edge.
     kept = np.where(ok, meas.contrast, np.nan).reshape(2 * n, ok.shape[-1])
     med_contrast = np.nan_to_num(_nanmedian_rows(kept), nan=0.0).reshape(n, 2).min(axis=1)
+    blur = np.full((2 * n, k), np.nan) if meas.blur_px is None else meas.blur_px.reshape(2 * n, k)
+    edge_blur = _nanmedian_rows(np.where(inlier, blur, np.nan)).reshape(n, 2)
+    with np.errstate(invalid="ignore"):
+        corner_blur = np.where(np.isnan(edge_blur).any(axis=1), np.nan, edge_blur.max(axis=1))
     return CornerMeasurements(
         uv_px=uv,
         found=found,
@@ -533,4 +548,5 @@ def refine_corners(
         contrast_sigma=med_contrast / max(noise_sigma, 1e-9),
         shift_px=np.linalg.norm(uv - query.uv_px, axis=1),
         edge_support=shown.sum(axis=-1) / k,
+        blur_px=corner_blur,
     )

@@ -66,12 +66,16 @@ class EdgeOffsets:
         of it, else 0; a step's height between its levels (``contrast`` with
         ``step_level_far_px`` 2.5 or less). A grid labelled a column off predicts a gap where the
         module's rim is and a rim where a gap is, and each passed for the other's edge.
+    blur_px : ndarray or None
+        The blur (1 sigma, px) an edge model fitted (detect.edge_fit); NaN where none was
+        fitted or its fit not kept; None where no model was fitted at all.
     """
 
     offset_px: np.ndarray
     contrast: np.ndarray
     valid: np.ndarray
     shown_contrast: np.ndarray
+    blur_px: np.ndarray | None = None
 
 
 def sample_profiles(

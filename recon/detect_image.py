@@ -44,6 +44,7 @@ from detect.observations import Observations
 from detect.preprocess import GreyImage, grey_from_array, noise_sigma, read_grey
 from detect.quadrants import ContourConfig
 from detect.settings import settings_from_dict
+from detect.sharpness import Sharpness, gap_to_blur, sharpness
 from recon.camera import Camera
 from recon.clicks import CLICK_METHOD, pose_from_clicks
 from recon.coarse_pose import CoarseConfig, coarse_pose
@@ -192,6 +193,12 @@ class ImageDetection:
         Skipped as ambiguous: the corners under each labelling the image and the prior
         cannot tell apart, the prior's nearest first, empty for one that did not measure
         (a flight may settle them: recon.tied_ids).
+    sharpness : Sharpness or None
+        The picture's blur against its gaps over the corners reported (detect.sharpness);
+        None where there are none.
+    gap_to_blur : (M,) ndarray
+        Each observation's narrowest gap over its blur (detect.sharpness.gap_to_blur),
+        NaN beside no gap, for a clicked corner, or where no edge model was fitted.
     """
 
     observations: Observations
@@ -201,6 +208,8 @@ class ImageDetection:
     note: str = ""
     ids_by_convention: bool = False
     alternatives: tuple[Observations, ...] = ()
+    sharpness: Sharpness | None = None
+    gap_to_blur: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 @dataclass(frozen=True)
@@ -545,10 +554,13 @@ def _from_clicks(
     return _fine(grey, camera, design, seed.pose, noise, config)
 
 
-def _with_clicks(obs: Observations, clicked: Observations | None) -> Observations:
-    """Give ``obs`` with the clicked corners in place of those measured for the same ids."""
+def _with_clicks(
+    obs: Observations, clicked: Observations | None
+) -> tuple[Observations, np.ndarray]:
+    """Give ``obs`` with the clicked corners in place of those measured for the same ids
+    (those kept first, in order, then the clicks), and which of ``obs`` are kept (N,)."""
     if clicked is None or not len(clicked):
-        return obs
+        return obs, np.ones(len(obs), bool)
 
     def key(o: Observations) -> np.ndarray:
         return (o.row * 100_000 + o.col) * 4 + o.corner
@@ -559,7 +571,7 @@ def _with_clicks(obs: Observations, clicked: Observations | None) -> Observation
         obs.image_names, np.zeros(n, np.int64), clicked.row, clicked.col, clicked.corner,
         clicked.uv_px, np.ones(n), np.full(n, CLICK_METHOD),
     )  # fmt: skip
-    return Observations.concatenate([obs.subset(keep), clicks])
+    return Observations.concatenate([obs.subset(keep), clicks]), keep
 
 
 def _detect(
@@ -616,7 +628,10 @@ def _detect(
         # What a person clicked stands even where nothing else was measured.
         log.warning("%s: only the clicked corners: %s", name, result.skipped)
         result = replace(result, skipped="")
-    return replace(result, observations=_with_clicks(result.observations, clicked))
+    obs, measured = _with_clicks(result.observations, clicked)
+    clicks = np.full(len(obs) - int(measured.sum()), np.nan)
+    ratio = np.concatenate([result.gap_to_blur[measured], clicks])
+    return replace(result, observations=obs, gap_to_blur=ratio)
 
 
 def _checked(
@@ -692,4 +707,7 @@ def _finish(
         meas.uv_px[keep], conf[keep], np.full(n, method),
     )  # fmt: skip
     log.debug("%s: %d corners, PnP RMS %.2f px", name, n, rms)
-    return ImageDetection(obs, pose, "", rms)
+    gaps, blur = pred.query.gap_px[keep], meas.blur_px[keep]
+    return ImageDetection(
+        obs, pose, "", rms, sharpness=sharpness(gaps, blur), gap_to_blur=gap_to_blur(gaps, blur)
+    )
