@@ -23,6 +23,7 @@ from pathlib import Path
 from threadpoolctl import threadpool_limits
 
 from detect.observations import Observations, observations_from_csv_text
+from detect.sharpness import Sharpness
 from recon.camera import Camera
 from recon.checks import InputError
 from recon.design import TroughDesign, design_to_toml
@@ -31,7 +32,7 @@ from recon.transforms import Rigid3
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 2  # bump when the cache's format changes (2: alternatives)
+CACHE_VERSION = 3  # bump when the cache's format changes (2: alternatives, 3: sharpness)
 # The recon modules of the detector (besides detect/): their code is part of the cache key.
 _DETECTOR_MODULES = (
     "camera", "chamfer_fit", "checks", "clicks", "coarse_pose", "column_check", "cross_check",
@@ -54,6 +55,7 @@ class ImageResult:
     ids_by_convention: bool = False  # no prior: ids are this image's convention alone
     # Skipped as ambiguous: the corners under each labelling it could not tell apart.
     alternatives: tuple[Observations, ...] = ()
+    sharpness: Sharpness | None = None  # the picture's blur against its gaps (detect.sharpness)
 
 
 @dataclass(frozen=True)
@@ -160,10 +162,11 @@ def detect_task(task: DetectTask) -> ImageResult:
             alternatives = tuple(
                 _observations_of_csv(text, name) for text in stored.get("alternatives", ())
             )
+            sharp = stored.get("sharpness")
             return ImageResult(
                 name, obs, stored["skipped"], stored["seconds"], True, stored.get("note", ""),
                 stored.get("unreadable", False), stored.get("ids_by_convention", False),
-                alternatives,
+                alternatives, None if sharp is None else Sharpness.from_dict(sharp),
             )  # fmt: skip
         except (OSError, ValueError, KeyError):
             log.warning("%s: cached result unreadable, detecting again", name)
@@ -182,6 +185,7 @@ def detect_task(task: DetectTask) -> ImageResult:
         result = ImageResult(
             name, found.observations, found.skipped, note=note,
             ids_by_convention=found.ids_by_convention, alternatives=found.alternatives,
+            sharpness=found.sharpness,
         )  # fmt: skip
         if found.ids_by_convention and not task.keep_convention_ids:
             # Ids that are a convention of one image (no prior: a half turn, or whole
@@ -202,6 +206,7 @@ def detect_task(task: DetectTask) -> ImageResult:
             "ids_by_convention": result.ids_by_convention,
             "observations": result.observations.to_csv(),
             "alternatives": [a.to_csv() for a in result.alternatives],
+            "sharpness": None if result.sharpness is None else result.sharpness.to_dict(),
         }
         write_atomic(cache, json.dumps(record))
     return result

@@ -16,6 +16,7 @@ import pytest
 
 import recon.detect_image
 from detect.observations import Observations
+from detect.sharpness import Sharpness
 from recon.camera import load_camera
 from recon.commands.detect import read_poses_csv
 from recon.design import load_design
@@ -45,7 +46,11 @@ def truth_detector(flight, monkeypatch):
     def fake(image, name, camera, design, prior, config=None, clicked=None):
         calls.append(name)
         index = obs.image_names.index(name)
-        return recon.detect_image.ImageDetection(obs.subset(obs.image_index == index), None, "")
+        # A sharpness of the image's own, to come back from the cache as it went in.
+        sharp = Sharpness(blur_px=0.5 + 0.1 * index, narrow_gap_px=3.0, gap_to_blur=5.0, corners=9)
+        return recon.detect_image.ImageDetection(
+            obs.subset(obs.image_index == index), None, "", sharpness=sharp
+        )
 
     monkeypatch.setattr(recon.detect_image, "detect_image", fake)
     return calls
@@ -73,6 +78,7 @@ def test_rerun_resumes_from_the_cache(flight, truth_detector, tmp_path):
     assert all(r.cached for r in again)
     for a, b in zip(first, again, strict=True):
         assert np.allclose(a.observations.uv_px, b.observations.uv_px, atol=1e-4)
+        assert a.sharpness is not None and b.sharpness == a.sharpness
     # A changed prior is a different detection: only that image is redone.
     priors = dict(priors)
     name = images[2].name
@@ -336,6 +342,15 @@ def test_demo_runs_end_to_end_on_a_small_scene(tmp_path):
     assert summary["pixels"]["matched"] > 30
     assert summary["pixels"]["median_px"] < 0.5
     assert (tmp_path / "result" / "report.html").is_file()
+    # The picture's blur as the scene renders it: its lens blur, the pixel's area (1/12
+    # px^2) and the profiles' bilinear sampling (1/6 px^2 on average); gaps of 3 to 4 px
+    # are seen apart, and no warning is given.
+    config, _ = load_scene("small-fast")
+    expected = np.sqrt(config.conditions.blur_px**2 + 1 / 12 + 1 / 6)
+    sharp = json.loads((tmp_path / "result" / "report.json").read_text())["sharpness"]
+    assert abs(sharp["blur_px"] - expected) < 0.1
+    assert 2.5 < sharp["narrow_gap_px"] < 5.0 and sharp["warning"] == ""
+    assert "facet gaps against the blur" in (tmp_path / "result" / "report.html").read_text()
 
 
 def test_the_cache_key_covers_every_recon_module_the_detector_imports():

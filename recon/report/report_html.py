@@ -20,6 +20,7 @@ td.text { text-align: left; }
 th { background: #eee; }
 img { max-width: 100%; }
 .note { color: #666; font-size: 0.9em; }
+.warn { background: #fff3cd; border: 1px solid #e0b84c; padding: 0.5em 1em; }
 """
 
 
@@ -97,9 +98,12 @@ _FACET_HEADER = [
 
 
 def report_html(
-    reconstruction: Reconstruction, analysis: Analysis, truth: dict | None = None
-) -> str:
-    """Give report.html's text: summary, heat maps, worst facets, residuals, corners per image."""
+    reconstruction: Reconstruction, analysis: Analysis, truth: dict | None = None,
+    sharpness: dict | None = None,
+) -> str:  # fmt: skip
+    """Give report.html's text: summary, heat maps, worst facets, residuals, corners per image;
+    ``sharpness``, report.json's section of that name (recon.image_sharpness), adds its line
+    and its warning."""
     a = analysis
     m = a.module
     design = a.design
@@ -112,6 +116,7 @@ def report_html(
         ["reprojection RMS (px)", _num(reconstruction.reprojection_rms_px, "{:.3f}")],
         ["narrow gaps read by their centre", _gaps_line(reconstruction.stats.get("gaps"))],
         ["weakly linked parts", _weak_links_line(reconstruction.stats.get("weak_links"))],
+        ["facet gaps against the blur", _sharpness_line(sharpness)],
         ["canting RMS, |x, y| (mrad)", _num(m.canting_rms_mrad)],
         ["SDx from chord slopes (mrad)", _num(m.sdx_chord_mrad)],
         [
@@ -130,6 +135,11 @@ def report_html(
         f"<title>troughscan report: {html.escape(design.name)}</title>",
         f"<style>{_STYLE}</style></head><body>",
         f"<h1>troughscan report: {html.escape(design.name)}</h1>",
+        *(
+            [f"<p class='warn'>Warning: {html.escape(sharpness['warning'])}.</p>"]
+            if sharpness and sharpness.get("warning")
+            else []
+        ),
         _table(["", ""], summary, {0}),
         "<p class='note'>Intercept: Monte Carlo with the "
         f"{html.escape(a.config.sun)} sun and {a.config.slope_error_mrad:g} mrad slope error, "
@@ -181,6 +191,18 @@ def report_html(
         "</body></html>",
     ]
     return "\n".join(parts) + "\n"
+
+
+def _sharpness_line(sharpness: dict | None) -> str:
+    """Say how wide the gaps were against the blur, from recon.image_sharpness's section."""
+    if not sharpness:
+        return "not measured"
+    return (
+        f"{sharpness['gap_to_blur']:.1f} times the blur (median gap"
+        f" {sharpness['narrow_gap_px']:.1f} px, blur {sharpness['blur_px']:.2f} px, 1 sigma);"
+        f" {sharpness['images_unresolved']} of {len(sharpness['images'])} images below"
+        f" {sharpness['unresolved_below']:g}"
+    )
 
 
 def _gaps_line(gaps: dict | None) -> str:

@@ -55,7 +55,7 @@ def write_outputs(
     out_dir.mkdir(parents=True, exist_ok=True)
     outputs: dict[str, bytes | str] = {
         "report.json": report_json_text(reconstruction, analysis, extra),
-        "report.html": report_html(reconstruction, analysis, truth),
+        "report.html": report_html(reconstruction, analysis, truth, (extra or {}).get("sharpness")),
         "corners.csv": corners_csv_text(reconstruction),
         "corners.ply": corners_ply_bytes(reconstruction),
         "facets.ply": facets_ply_bytes(analysis),
