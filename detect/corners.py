@@ -145,9 +145,9 @@ class CornerMeasurements:
         contrast enough: a gap's as a line, a step's between its levels,
         detect.subpixel.EdgeOffsets.shown_contrast): evidence that the edge is there even
         where the corner is not measured.
-    blur_px : (N,) ndarray
-        The blurrier of the two edges: the median blur (1 sigma, px) the edge models
-        fitted to its kept profiles; NaN where none was fitted (centroids only).
+    blur_px : (N, 2) ndarray
+        Each edge's median blur (1 sigma, px) over the profiles the edge models fitted and
+        its line kept; NaN where none was fitted (centroids only).
     """
 
     uv_px: np.ndarray
@@ -537,8 +537,6 @@ def refine_corners(
     med_contrast = np.nan_to_num(_nanmedian_rows(kept), nan=0.0).reshape(n, 2).min(axis=1)
     blur = np.full((2 * n, k), np.nan) if meas.blur_px is None else meas.blur_px.reshape(2 * n, k)
     edge_blur = _nanmedian_rows(np.where(inlier, blur, np.nan)).reshape(n, 2)
-    with np.errstate(invalid="ignore"):
-        corner_blur = np.where(np.isnan(edge_blur).any(axis=1), np.nan, edge_blur.max(axis=1))
     return CornerMeasurements(
         uv_px=uv,
         found=found,
@@ -548,5 +546,5 @@ def refine_corners(
         contrast_sigma=med_contrast / max(noise_sigma, 1e-9),
         shift_px=np.linalg.norm(uv - query.uv_px, axis=1),
         edge_support=shown.sum(axis=-1) / k,
-        blur_px=corner_blur,
+        blur_px=edge_blur,
     )

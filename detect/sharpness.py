@@ -8,27 +8,34 @@ size. No setting of the detector gets that back; a lower flight (wider gaps in p
 shorter exposure (less motion blur) does, which is why a user is told.
 
 Measured on the bench views of the four presets (scripts/bench_detect.py,
-``detect_offset_gain_by_gap_to_blur``; 1433 corners): the share of a corner's true offset
+``detect_offset_gain_by_gap_to_blur``; 1439 corners): the share of a corner's true offset
 from the design that its measurement carries (the least-squares slope of measured on true
-offsets), by the narrowest gap beside the corner over the corner's blur:
+offsets), by the corner's narrowest gap for its blur (gap over blur at the edge where that
+is the smaller):
 
 =============  =======  ======
 gap / blur     corners  gain
 =============  =======  ======
-below 1.25     137      0.41
-1.25 - 1.75    111      0.61
-1.75 - 2.5     328      0.72
-2.5 - 3.5      298      0.95
-3.5 - 5        328      0.97
-above 5        231      0.99
+below 1.25     92       0.37
+1.25 - 1.75    121      0.61
+1.75 - 2.5     293      0.69
+2.5 - 3.5      353      0.87
+3.5 - 5        316      0.97
+above 5        264      1.00
 =============  =======  ======
+
+The bins mix presets: the lowest are all et150-hard's, and within its corners the gain
+hardly rises with the ratio (0.37 to 0.60 up to 3.5: its rim row reflects the ground, its
+views are oblique), where within et150-orbit's it rises from 0.75 (1.25 to 1.75) to 0.94
+(2.5 to 3.5). The ratio stands for the pictures' sharpness, not for every cause.
 
 A flight's reconstruction wins part of it back (it reads narrow column gaps by their
 centre, recon/gap_pairs.py, and sees each facet from many sides), not all: measured canting
-against true canting over a flight's facets (about x, about y), by the flight's median of
-its images' gap over blur: et150-hard 1.1: 0.51, 0.55; et150-hard without its motion blur
-1.6: 0.74, 0.66; et150-hard without it and with half its lens blur 2.5: 0.92, 0.87;
-et150-orbit 2.4: 1.01, 1.00; et150-lawnmower 4.5: 0.99, 1.01.
+against true canting over a flight's facets (about x, about y; scripts/bench_flight.py's
+``flight_canting_gain_by_gap_to_blur``), by the flight's median of its images' gap over
+blur: et150-hard 1.4: 0.51, 0.55; et150-hard without its motion blur 1.7: 0.74, 0.67;
+et150-hard without it and with half its lens blur 2.9: 0.92, 0.88; et150-orbit 2.6: 1.01,
+1.00; et150-lawnmower 4.6: 0.99, 1.01.
 """
 
 from __future__ import annotations
@@ -37,27 +44,30 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-# Below this median of gap over blur, an image's gaps are read short of their facets'
-# offsets, and a flight of such images reads canting short of its size: between et150-hard
-# without motion blur (1.6: canting read at 0.7 of its size) and et150-orbit (2.4: all of
-# it) or et150-hard with a sharper lens (2.5: 0.9).
+# Below this median of gap over blur, a flight of such images reads canting short of its
+# size: et150-hard at 1.4 read it at about half its size, without its motion blur (1.7) at
+# about 0.7; et150-orbit (2.6) at its full size, et150-hard with a sharper lens (2.9) at
+# 0.9 (other causes than the blur there). Between this and MARGINAL_GAP_TO_BLUR the gaps
+# are barely seen apart: the bench's corners from 1.75 to 2.5 carry 0.69 of their offsets.
 UNRESOLVED_GAP_TO_BLUR = 2.0
+MARGINAL_GAP_TO_BLUR = 2.5
 
 
 @dataclass(frozen=True)
 class Sharpness:
     """One image's blur against its gaps, over the corners it reports.
 
+    Each corner is taken at its edge with the narrowest gap for its blur (the smaller of
+    its two edges' gap over blur: a motion streak blurs edges across it, not along it).
+
     Attributes
     ----------
     blur_px : float
-        Median of the corners' fitted blur (1 sigma of a Gaussian, px; the blurrier of a
-        corner's two edges).
+        Median of those edges' fitted blur (1 sigma of a Gaussian, px).
     narrow_gap_px : float
-        Median of the narrowest gap beside each corner (px; the module's outer edge has
-        none).
+        Median of their gaps' widths (px).
     gap_to_blur : float
-        Median over the corners of their narrowest gap over their blur.
+        Median over the corners of their gap over blur.
     corners : int
         How many corners the medians are taken over (those beside a gap, with a blur).
     """
@@ -69,8 +79,8 @@ class Sharpness:
 
     @property
     def unresolved(self) -> bool:
-        """Whether the narrow gaps are read short of the facets' offsets (see the module
-        docstring)."""
+        """Whether the gaps are too narrow for the blur to be seen apart (see
+        ``UNRESOLVED_GAP_TO_BLUR``)."""
         return self.gap_to_blur < UNRESOLVED_GAP_TO_BLUR
 
     def to_dict(self) -> dict:
@@ -79,56 +89,62 @@ class Sharpness:
 
     @classmethod
     def from_dict(cls, data: dict) -> Sharpness:
-        """Give the sharpness :meth:`to_dict` wrote."""
+        """Give the sharpness :meth:`to_dict` wrote.
+
+        Raises
+        ------
+        KeyError, TypeError, ValueError
+            A field missing or not a number.
+        """
         return cls(
             float(data["blur_px"]), float(data["narrow_gap_px"]), float(data["gap_to_blur"]),
             int(data["corners"]),
         )  # fmt: skip
 
 
-def narrowest_gap_px(gap_px: np.ndarray) -> np.ndarray:
-    """Give the narrowest gap (px) beside each of N corners, shape (N,): the smaller of
-    its two edges' median gap widths, inf beside none (the module's outer edge).
+def _edge_of(gap_px: np.ndarray, blur_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give each of N corners' narrowest gap for its blur: the gap (px) and the blur of the
+    edge whose gap over blur is the smaller, (N,) each; NaN beside no gap or without a
+    blur. The arguments as :func:`gap_to_blur`'s."""
+    gap = np.median(np.asarray(gap_px, float), axis=2)  # (N, 2)
+    blur = np.asarray(blur_px, float).reshape(gap.shape)
+    # 0 is the predictor's word for no facet beyond (the module's outer edge).
+    use = (gap > 0) & np.isfinite(blur) & (blur > 0)
+    ratio = np.where(use, gap / np.where(use, blur, 1.0), np.inf)
+    edge = np.argmin(ratio, axis=1)
+    rows = np.arange(len(gap))
+    some = use.any(axis=1)
+    return (
+        np.where(some, gap[rows, edge], np.nan),
+        np.where(some, blur[rows, edge], np.nan),
+    )
+
+
+def gap_to_blur(gap_px: np.ndarray, blur_px: np.ndarray) -> np.ndarray:
+    """Give each of N corners' gap over blur at its edge with the narrowest gap for its
+    blur, shape (N,); NaN beside no gap or without a fitted blur.
 
     Parameters
     ----------
     gap_px : (N, 2, K) ndarray
         The width (px) of the gap beyond each of a corner's two edges at its K profiles;
         0 where no facet lies beyond (detect.corners.CornerQuery.gap_px).
-    """
-    edge_gap = np.median(np.asarray(gap_px, float), axis=2)  # (N, 2)
-    # Half a pixel and less is no gap (the predictor's 0 for the outer edge).
-    return np.where(edge_gap > 0.5, edge_gap, np.inf).min(axis=1)
-
-
-def gap_to_blur(gap_px: np.ndarray, blur_px: np.ndarray) -> np.ndarray:
-    """Give each of N corners' narrowest gap over its blur, shape (N,); NaN beside no gap
-    or without a fitted blur.
-
-    Parameters
-    ----------
-    gap_px : (N, 2, K) ndarray
-        As :func:`narrowest_gap_px`'s.
-    blur_px : (N,) ndarray
-        Each corner's fitted blur; NaN where none was fitted
+    blur_px : (N, 2) ndarray
+        Each edge's fitted blur; NaN where none was fitted
         (detect.corners.CornerMeasurements.blur_px).
     """
-    gap = narrowest_gap_px(gap_px)
-    blur = np.asarray(blur_px, float)
-    use = np.isfinite(gap) & np.isfinite(blur) & (blur > 0)
-    return np.where(use, gap / np.where(use, blur, 1.0), np.nan)
+    gap, blur = _edge_of(gap_px, blur_px)
+    return gap / blur
 
 
 def sharpness(gap_px: np.ndarray, blur_px: np.ndarray) -> Sharpness | None:
     """Give the sharpness over N corners, or None when none is beside a gap with a blur;
     the arguments as :func:`gap_to_blur`'s."""
-    ratio = gap_to_blur(gap_px, blur_px)
-    use = np.isfinite(ratio)
+    gap, blur = _edge_of(gap_px, blur_px)
+    use = np.isfinite(gap)
     if not use.any():
         return None
     return Sharpness(
-        float(np.median(np.asarray(blur_px, float)[use])),
-        float(np.median(narrowest_gap_px(gap_px)[use])),
-        float(np.median(ratio[use])),
-        int(use.sum()),
-    )
+        float(np.median(blur[use])), float(np.median(gap[use])),
+        float(np.median(gap[use] / blur[use])), int(use.sum()),
+    )  # fmt: skip

@@ -194,8 +194,9 @@ class ImageDetection:
         cannot tell apart, the prior's nearest first, empty for one that did not measure
         (a flight may settle them: recon.tied_ids).
     sharpness : Sharpness or None
-        The picture's blur against its gaps over the corners reported (detect.sharpness);
-        None where there are none.
+        The picture's blur against its gaps over the corners measured and reported
+        (detect.sharpness; an ambiguous image's under the labelling nearest the prior, the
+        corners clicked by hand aside); None where there are none.
     gap_to_blur : (M,) ndarray
         Each observation's narrowest gap over its blur (detect.sharpness.gap_to_blur),
         NaN beside no gap, for a clicked corner, or where no edge model was fitted.
@@ -220,6 +221,7 @@ class _Tied:
 
     message: str
     alternatives: tuple[Observations, ...]
+    sharpness: Sharpness | None = None  # under the first labelling measured
 
 
 @dataclass(frozen=True)
@@ -507,19 +509,20 @@ def _tied(
     )
     if isinstance(fine, str):
         return fine
-    alternatives = _tied_alternatives(
+    alternatives, sharp = _tied_alternatives(
         grey, camera, design, fine, verdict.tied_offsets_m, noise, config, name
     )
-    return _Tied(verdict.message, alternatives)
+    return _Tied(verdict.message, alternatives, sharp)
 
 
 def _tied_alternatives(
     grey: GreyImage, camera: Camera, design: TroughDesign,
     fine: tuple[Rigid3, Prediction, CornerMeasurements], offsets_m: tuple[float, ...],
     noise: float, config: DetectConfig, name: str,
-) -> tuple[Observations, ...]:  # fmt: skip
+) -> tuple[tuple[Observations, ...], Sharpness | None]:  # fmt: skip
     """Give the corners under each tied labelling (the design moved by ``offsets_m`` (K,)
-    from ``fine``'s pose), an empty set where one does not measure.
+    from ``fine``'s pose), an empty set where one does not measure, and the picture's
+    sharpness under the first that measured (the same gaps and blur under any).
 
     The labelling already measured (no move) is taken as it is, as a verdict that keeps it
     would; the others are measured from the moved pose. A flight settles an image only if
@@ -530,6 +533,7 @@ def _tied_alternatives(
     empty = Observations.empty((name,))
     pose = fine[0]
     alternatives: list[Observations] = []
+    sharp = None
     for offset_m in offsets_m:
         moved = fine if offset_m == 0.0 else _fine(
             grey, camera, design, moved_along_y(pose, offset_m), noise, config
@@ -540,7 +544,9 @@ def _tied_alternatives(
         if result is None or result.skipped:
             break
         alternatives.append(result.observations)
-    return tuple(alternatives) + (empty,) * (len(offsets_m) - len(alternatives))
+        if sharp is None:
+            sharp = result.sharpness
+    return tuple(alternatives) + (empty,) * (len(offsets_m) - len(alternatives)), sharp
 
 
 def _from_clicks(
@@ -612,7 +618,9 @@ def _detect(
     else:
         fine = _from_prior(grey, camera, design, prior, noise, config, name)
     if isinstance(fine, _Tied):
-        result = ImageDetection(empty, None, fine.message, alternatives=fine.alternatives)
+        result = ImageDetection(
+            empty, None, fine.message, alternatives=fine.alternatives, sharpness=fine.sharpness
+        )
     elif not isinstance(fine, str):
         result = _finish(grey, camera, design, fine, noise, config, name, method)
         result = replace(result, note=note, ids_by_convention=by_convention)

@@ -19,7 +19,7 @@ from recon.checks import InputError
 from recon.colmap_model import model_text, write_model_text
 from recon.design import TroughDesign
 from recon.files import write_atomic
-from recon.image_sharpness import flight_sharpness
+from recon.image_sharpness import flight_sharpness, log_sharpness
 from recon.job import ImageResult, Parallel, detect_flight
 from recon.job_config import JobConfig
 from recon.pipeline import ReconstructionError, reconstruct_from_observations
@@ -104,6 +104,9 @@ def run_flight(
         config=config.detection,
     )  # fmt: skip
     timings["detect_s"] = time.perf_counter() - start
+    # Said before the reconstruction, which a flight too blurred for its gaps may fail.
+    sharpness = flight_sharpness({d.image: d.sharpness for d in detections})
+    log_sharpness(sharpness, images[0].parent, log)
     observations = Observations.concatenate([d.observations for d in detections])
     write_atomic(out / "observations.csv", observations.to_csv())
     skipped = {d.image: d.skipped for d in detections if d.skipped}
@@ -135,12 +138,8 @@ def run_flight(
     analysis = analyse(reconstruction, config.analysis)
     timings["analyse_s"] = time.perf_counter() - start
     extra = {"skipped_images": skipped, "timings_s": {k: round(v, 3) for k, v in timings.items()}}
-    used = {d.image: d.sharpness for d in detections if len(d.observations)}
-    sharpness = flight_sharpness(used)
     if sharpness is not None:
         extra["sharpness"] = sharpness
-        if sharpness["warning"]:
-            log.warning("%s: %s", images[0].parent, sharpness["warning"])
     start = time.perf_counter()
     write_outputs(out, reconstruction, analysis, truth, extra)
     _write_colmap_model(out / "colmap", reconstruction)

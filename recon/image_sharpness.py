@@ -6,10 +6,11 @@ Where the gaps are narrower than a few blur sigmas, their widths are read near t
 design's, a facet's offset moves its edges in the picture by only part of what it should,
 and the whole survey reads canting short of its size. Measured canting against true
 canting over a flight's facets (the least-squares slope, about x and about y; recon.analysis.
-score's ``canting_gain``), by the flight's median gap over blur: et150-hard 1.1 (a 4 px
-motion streak, a 1.2 px lens blur) 0.51 and 0.55; et150-hard without the motion blur 1.6:
-0.74 and 0.66; et150-hard without it and with half its lens blur 2.5: 0.92 and 0.87;
-et150-orbit 2.4: 1.01 and 1.00; et150-lawnmower 4.5: 0.99 and 1.01. A user
+score's ``canting_gain``; scripts/bench_flight.py), by the flight's median gap over blur:
+et150-hard 1.4 (a 4 px motion streak, a 1.2 px lens blur) 0.51 and 0.55; et150-hard
+without the motion blur 1.7: 0.74 and 0.67; et150-hard without it and with half its lens
+blur 2.9: 0.92 and 0.88; et150-orbit 2.6: 1.01 and 1.00; et150-lawnmower 4.6: 0.99 and 1.01.
+A user
 cannot see that in the figures themselves, which look plausible, only smaller; so it is
 said, with what to change: fly lower (wider gaps in pixels) or expose shorter (less
 motion blur).
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from detect.sharpness import UNRESOLVED_GAP_TO_BLUR, Sharpness
+from detect.sharpness import MARGINAL_GAP_TO_BLUR, UNRESOLVED_GAP_TO_BLUR, Sharpness
 
 
 def flight_sharpness(per_image: dict[str, Sharpness | None]) -> dict | None:
@@ -31,9 +32,11 @@ def flight_sharpness(per_image: dict[str, Sharpness | None]) -> dict | None:
     dict
         ``images`` (each image's :class:`Sharpness` fields and whether its gaps are
         unresolved), the medians over the images (``blur_px``, ``narrow_gap_px``,
-        ``gap_to_blur``), ``images_unresolved`` (how many), ``unresolved_below`` (the
-        ratio below which an image counts) and ``warning`` (empty when the flight's median
-        is above it).
+        ``gap_to_blur``), ``images_unresolved`` (how many), ``unresolved_below`` and
+        ``marginal_below`` (the ratios of the two messages), ``warning`` (the flight's
+        median below the first, or a third of its images: canting read short of its size)
+        and ``note`` (the median below the second: it may be, a little); empty strings
+        when not.
     """
     known = {name: s for name, s in per_image.items() if s is not None}
     if not known:
@@ -45,15 +48,23 @@ def flight_sharpness(per_image: dict[str, Sharpness | None]) -> dict | None:
     blur = float(np.median([s.blur_px for s in known.values()]))
     gap = float(np.median([s.narrow_gap_px for s in known.values()]))
     unresolved = sum(s.unresolved for s in known.values())
-    warning = ""
-    if ratio < UNRESOLVED_GAP_TO_BLUR:
+    seen = (
+        f"the facet gaps are {ratio:.1f} times the blur (median gap {gap:.1f} px, blur"
+        f" {blur:.1f} px, 1 sigma), {unresolved} of {len(known)} images below"
+        f" {UNRESOLVED_GAP_TO_BLUR:g}"
+    )
+    warning = note = ""
+    if ratio < UNRESOLVED_GAP_TO_BLUR or 3 * unresolved >= len(known):
         warning = (
-            f"the facet gaps are narrower than the blur can part in {unresolved} of"
-            f" {len(known)} images (median gap {gap:.1f} px against a blur of {blur:.1f} px,"
-            f" 1 sigma: {ratio:.1f} times it, below {UNRESOLVED_GAP_TO_BLUR:g}): their widths"
-            " are read near the design's, and canting comes out smaller than it is (on a"
-            " synthetic flight, at half its size at 1.1 times, two thirds at 1.6); fly lower"
-            " or expose shorter"
+            f"{seen}: gaps so narrow for the blur are read near their design width, and"
+            " canting comes out smaller than it is (on synthetic flights, at about half"
+            " its size at 1.4 times, 0.7 at 1.7); fly lower or expose shorter"
+        )
+    elif ratio < MARGINAL_GAP_TO_BLUR:
+        note = (
+            f"{seen}: the gaps are barely seen apart, and canting may come out a little"
+            " smaller than it is (on synthetic views, corners at 1.75 to 2.5 times carried"
+            " 0.7 of their facets' offsets)"
         )
     return {
         "blur_px": blur,
@@ -61,6 +72,19 @@ def flight_sharpness(per_image: dict[str, Sharpness | None]) -> dict | None:
         "gap_to_blur": ratio,
         "images_unresolved": unresolved,
         "unresolved_below": UNRESOLVED_GAP_TO_BLUR,
+        "marginal_below": MARGINAL_GAP_TO_BLUR,
         "warning": warning,
+        "note": note,
         "images": images,
     }
+
+
+def log_sharpness(sharpness: dict | None, where: object, log) -> None:
+    """Log :func:`flight_sharpness`'s warning (as a warning) or note (as info), prefixed
+    with ``where`` (the images' folder)."""
+    if sharpness is None:
+        return
+    if sharpness["warning"]:
+        log.warning("%s: %s", where, sharpness["warning"])
+    elif sharpness["note"]:
+        log.info("%s: %s", where, sharpness["note"])

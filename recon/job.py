@@ -168,7 +168,7 @@ def detect_task(task: DetectTask) -> ImageResult:
                 stored.get("unreadable", False), stored.get("ids_by_convention", False),
                 alternatives, None if sharp is None else Sharpness.from_dict(sharp),
             )  # fmt: skip
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, TypeError):
             log.warning("%s: cached result unreadable, detecting again", name)
     # One BLAS thread too: results then do not depend on where the image ran (thread
     # counts change the rounding of linear algebra).

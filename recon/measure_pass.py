@@ -61,7 +61,7 @@ def contour_pass(
     nan = np.full(n, np.nan)
     meas = CornerMeasurements(
         uv, found, np.where(found, 1.0, np.inf), nan, nan, nan,
-        np.linalg.norm(uv - q.uv_px, axis=1), np.zeros((n, 2)), nan,
+        np.linalg.norm(uv - q.uv_px, axis=1), np.zeros((n, 2)), np.full((n, 2), np.nan),
     )  # fmt: skip
     residual = np.full(n, np.inf)
     idx = np.flatnonzero(found)

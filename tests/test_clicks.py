@@ -90,6 +90,11 @@ def test_clicks_alone_seed_detection_with_the_given_ids(tmp_path):
     assert np.all(err[~manual] < 1.0)  # every measured id right
     visible = sum(d["visible"] for d in truth.values())
     assert (~manual).sum() >= 0.8 * visible - 4
+    # Each observation's gap over blur stays with it: none for a click, one for every
+    # measured corner beside a gap (the scene's outer corners have none).
+    ratio = result.gap_to_blur
+    assert len(ratio) == len(obs) and np.isnan(ratio[manual]).all()
+    assert np.isfinite(ratio[~manual]).sum() >= 0.5 * (~manual).sum()
 
 
 def test_clicks_with_a_wrong_id_are_refused():

@@ -632,9 +632,10 @@ def test_detect_and_validate_cli(tmp_path, capsys):
     # The image's blur against its gaps: the scene has no lens blur, only the pixel's area
     # (1/12 px^2) and the profiles' bilinear sampling (1/6 px^2 on average).
     sharp = (out / "sharpness.csv").read_text().splitlines()
-    assert sharp[0] == "image,blur_px,narrow_gap_px,gap_to_blur,corners"
-    image, blur_px, _, _, _ = sharp[1].split(",")
+    assert sharp[0] == "image,blur_px,narrow_gap_px,gap_to_blur,corners,unresolved"
+    image, blur_px, _, _, _, unresolved = sharp[1].split(",")
     assert image == "IMG_0000.png" and abs(float(blur_px) - 0.5) < 0.08
+    assert unresolved == "False"
     assert main(["validate", str(out / "observations.csv"), str(root / "truth.json")]) == 0
     assert (out / "validation.json").exists() and (out / "validation.png").exists()
     (root / "images" / "IMG_9999.png").write_bytes(b"garbage")

@@ -305,7 +305,7 @@ def test_second_look_puts_only_the_rows_asked():
         return CornerMeasurements(
             uv_px=np.stack([col, col], 1), found=col > 0, sigma_px=col, residual_px=col,
             inlier_share=col, contrast_sigma=col, shift_px=col,
-            edge_support=np.stack([col, col], 1), blur_px=col,
+            edge_support=np.stack([col, col], 1), blur_px=np.stack([col, col], 1),
         )  # fmt: skip
 
     # A second look measured 2 corners; its second one goes to row 1 of the first look.
@@ -323,7 +323,7 @@ def test_the_better_reading_is_found_or_the_surer_of_two():
         return CornerMeasurements(
             uv_px=np.stack([col, col], 1), found=np.isfinite(sigma), sigma_px=sigma,
             residual_px=col, inlier_share=col, contrast_sigma=col, shift_px=col,
-            edge_support=np.stack([col, col], 1), blur_px=col,
+            edge_support=np.stack([col, col], 1), blur_px=np.stack([col, col], 1),
         )  # fmt: skip
 
     inf = np.inf

@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 
 from detect.observations import Observations
+from detect.sharpness import Sharpness
 from recon.analysis import AnalysisConfig, analyse
 from recon.analysis.simulate import reconstruction_from_corners
 from recon.design import load_design
+from recon.image_sharpness import flight_sharpness
 from recon.report import write_outputs
 from recon.report.plots import HEATMAPS, facet_grid
 from recon.report.report_html import report_html, worst_facets
@@ -137,6 +139,21 @@ def test_html_says_what_the_narrow_gaps_did(analysed) -> None:
     page = report_html(dataclasses.replace(rec, stats={**rec.stats, "gaps": gaps}), analysis)
     assert "112 corners in 8 chains, from 729 pairs" in page
     assert "2 chains without an anchor" in page
+
+
+def test_html_opens_with_the_warning_of_gaps_too_narrow_for_the_blur(analysed) -> None:
+    rec, analysis = analysed
+
+    def image(ratio: float) -> Sharpness:
+        return Sharpness(blur_px=1.7, narrow_gap_px=1.7 * ratio, gap_to_blur=ratio, corners=50)
+
+    sharp = flight_sharpness({"a.jpg": image(4.0)})
+    page = report_html(rec, analysis, None, sharp)
+    assert "4.0 times the blur" in page and "Warning:" not in page and "Note:" not in page
+    blurred = flight_sharpness({"a.jpg": image(1.1), "b.jpg": image(1.2)})
+    page = report_html(rec, analysis, None, blurred)
+    assert page.index("Warning: the facet gaps are 1.1 times") < page.index("<table")
+    assert "not measured" in report_html(rec, analysis)
 
 
 def test_write_outputs_writes_every_file_and_no_temporaries(analysed, tmp_path: Path) -> None:

@@ -7,27 +7,36 @@ import numpy as np
 import pytest
 from detect_fixtures import config_for, small_scene
 
-from detect.sharpness import UNRESOLVED_GAP_TO_BLUR, Sharpness, gap_to_blur, sharpness
+from detect.sharpness import (
+    MARGINAL_GAP_TO_BLUR,
+    UNRESOLVED_GAP_TO_BLUR,
+    Sharpness,
+    gap_to_blur,
+    sharpness,
+)
 from recon.detect_image import detect_image
 from recon.image_sharpness import flight_sharpness
 from scenes.scene import render_image
 
 
-def test_sharpness_is_taken_over_the_corners_beside_a_gap_with_a_blur():
+def test_sharpness_is_taken_at_each_corners_narrowest_gap_for_its_blur():
     k = 5
-    # Corners: two gaps (3 and 2 px: the narrower counts), a gap beside the outer edge
-    # (0: none there), the outer edge alone (no gap: left out), a gap without a fitted
-    # blur (left out).
-    gaps = np.array([[3.0, 2.0], [0.0, 4.0], [0.0, 0.0], [2.0, 2.0]])
+    # Corners (their two edges' gaps, px, and blurs): a 3 px gap at 2 px of blur beside a
+    # 2 px one at 1 px (the first edge counts: 1.5 against 2); the outer edge (0: no gap)
+    # beside a 4 px gap; the outer edge alone; gaps whose blur was not fitted; a gap of
+    # 0.4 px (a high flight), which counts.
+    gaps = np.array([[3.0, 2.0], [0.0, 4.0], [0.0, 0.0], [2.0, 2.0], [0.4, 0.0]])
+    blur = np.array([[2.0, 1.0], [1.0, 2.0], [1.0, 1.0], [np.nan, np.nan], [0.8, 0.8]])
     gap_px = np.repeat(gaps[:, :, None], k, axis=2)
-    blur = np.array([1.0, 2.0, 1.0, np.nan])
-    np.testing.assert_allclose(gap_to_blur(gap_px, blur), [2.0, 2.0, np.nan, np.nan])
+    np.testing.assert_allclose(gap_to_blur(gap_px, blur), [1.5, 2.0, np.nan, np.nan, 0.5])
     got = sharpness(gap_px, blur)
-    assert got == Sharpness(blur_px=1.5, narrow_gap_px=3.0, gap_to_blur=2.0, corners=2)
-    assert got.unresolved == (got.gap_to_blur < UNRESOLVED_GAP_TO_BLUR)
+    # Medians over the three corners beside a gap with a blur: blurs 2, 2, 0.8; gaps 3, 4,
+    # 0.4; ratios 1.5, 2, 0.5.
+    assert got == Sharpness(blur_px=2.0, narrow_gap_px=3.0, gap_to_blur=1.5, corners=3)
+    assert got.unresolved
     assert Sharpness.from_dict(got.to_dict()) == got
-    assert sharpness(gap_px[2:3], blur[2:3]) is None
-    assert sharpness(np.zeros((0, 2, k)), np.zeros(0)) is None
+    assert sharpness(gap_px[2:4], blur[2:4]) is None
+    assert sharpness(np.zeros((0, 2, k)), np.zeros((0, 2))) is None
 
 
 @pytest.mark.parametrize("blur_px", [0.8, 1.6])
@@ -56,10 +65,19 @@ def test_a_flight_of_unresolved_gaps_is_warned_of():
         return Sharpness(blur_px=1.7, narrow_gap_px=1.7 * ratio, gap_to_blur=ratio, corners=50)
 
     sharp = flight_sharpness({"a.jpg": image(4.0), "b.jpg": image(3.0), "c.jpg": None})
-    assert sharp["warning"] == "" and sharp["images_unresolved"] == 0
+    assert sharp["warning"] == sharp["note"] == "" and sharp["images_unresolved"] == 0
     assert [i["image"] for i in sharp["images"]] == ["a.jpg", "b.jpg"]
+    assert sharp["gap_to_blur"] == 3.5  # the median of an even count
+    # At the threshold itself the gaps count as seen apart, barely: a note, no warning.
+    at = flight_sharpness({"a.jpg": image(UNRESOLVED_GAP_TO_BLUR)})
+    assert at["images_unresolved"] == 0 and at["warning"] == "" and "barely" in at["note"]
     below = UNRESOLVED_GAP_TO_BLUR - 1.0
     blurred = flight_sharpness({"a.jpg": image(below), "b.jpg": image(below), "c.jpg": image(4)})
     assert blurred["images_unresolved"] == 2 and blurred["gap_to_blur"] == below
     assert "2 of 3 images" in blurred["warning"] and "fly lower" in blurred["warning"]
+    # A third of the images unresolved is warned of, whatever the median.
+    mixed = {"a.jpg": image(below), "b.jpg": image(4.0), "c.jpg": image(4.0)}
+    assert flight_sharpness(mixed)["warning"]
+    assert not flight_sharpness({**mixed, "d.jpg": image(4.0)})["warning"]
     assert flight_sharpness({"a.jpg": None}) is None
+    assert MARGINAL_GAP_TO_BLUR > UNRESOLVED_GAP_TO_BLUR

@@ -20,7 +20,7 @@ from recon.checks import InputError
 from recon.commands.reconstruct import add_clicks_argument, load_clicks
 from recon.design import load_design
 from recon.files import list_images, write_atomic
-from recon.image_sharpness import flight_sharpness
+from recon.image_sharpness import flight_sharpness, log_sharpness
 from recon.job import Parallel, detect_flight
 from recon.job_config import load_job_config
 from recon.transforms import Rigid3
@@ -113,16 +113,9 @@ def run(args: argparse.Namespace) -> int:
                 _write_overlay(path, result.observations, args.out / "overlay")
     observations = Observations.concatenate([r.observations for r in results])
     write_atomic(args.out / "observations.csv", observations.to_csv())
-    sharpness = flight_sharpness({r.image: r.sharpness for r in results if len(r.observations)})
-    if sharpness is not None:
-        lines = ["image,blur_px,narrow_gap_px,gap_to_blur,corners"] + [
-            f"{i['image']},{i['blur_px']:.3f},{i['narrow_gap_px']:.3f},{i['gap_to_blur']:.3f},"
-            f"{i['corners']}"
-            for i in sharpness["images"]
-        ]
-        write_atomic(args.out / "sharpness.csv", "\n".join(lines) + "\n")
-        if sharpness["warning"]:
-            log.warning("%s: %s", args.images, sharpness["warning"])
+    sharpness = flight_sharpness({r.image: r.sharpness for r in results})
+    _write_sharpness_csv(args.out / "sharpness.csv", sharpness)
+    log_sharpness(sharpness, args.images, log)
     skipped = [r for r in results if r.skipped]
     if skipped:
         lines = ["image,reason"] + [f'{r.image},"{r.skipped}"' for r in skipped]
@@ -140,6 +133,19 @@ def run(args: argparse.Namespace) -> int:
             + (f" (and {len(bad) - 1} more unreadable images)" if len(bad) > 1 else "")
         )
     return 0
+
+
+def _write_sharpness_csv(path: Path, sharpness: dict | None) -> None:
+    """Write each image's blur against its gaps (recon.image_sharpness), a header alone when
+    no image has one."""
+    columns = ["image", "blur_px", "narrow_gap_px", "gap_to_blur", "corners", "unresolved"]
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(columns)
+    for image in (sharpness or {}).get("images", []):
+        row = [image[c] for c in columns]
+        writer.writerow([f"{v:.3f}" if isinstance(v, float) else v for v in row])
+    write_atomic(path, text.getvalue())
 
 
 def _write_overlay(path: Path, obs: Observations, folder: Path) -> None:

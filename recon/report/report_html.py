@@ -135,11 +135,7 @@ def report_html(
         f"<title>troughscan report: {html.escape(design.name)}</title>",
         f"<style>{_STYLE}</style></head><body>",
         f"<h1>troughscan report: {html.escape(design.name)}</h1>",
-        *(
-            [f"<p class='warn'>Warning: {html.escape(sharpness['warning'])}.</p>"]
-            if sharpness and sharpness.get("warning")
-            else []
-        ),
+        *_sharpness_message(sharpness),
         _table(["", ""], summary, {0}),
         "<p class='note'>Intercept: Monte Carlo with the "
         f"{html.escape(a.config.sun)} sun and {a.config.slope_error_mrad:g} mrad slope error, "
@@ -191,6 +187,15 @@ def report_html(
         "</body></html>",
     ]
     return "\n".join(parts) + "\n"
+
+
+def _sharpness_message(sharpness: dict | None) -> list[str]:
+    """Give the paragraph of recon.image_sharpness's warning, or of its note, if any."""
+    if sharpness and sharpness.get("warning"):
+        return [f"<p class='warn'>Warning: {html.escape(sharpness['warning'])}.</p>"]
+    if sharpness and sharpness.get("note"):
+        return [f"<p class='note'>Note: {html.escape(sharpness['note'])}.</p>"]
+    return []
 
 
 def _sharpness_line(sharpness: dict | None) -> str:
