@@ -12,6 +12,10 @@ reprojection) the measured offset carries, the least-squares slope of measured o
 offsets (1: none lost; below 1, the detector pulls corners towards the design and the
 survey underestimates canting).
 
+``detect_gap_to_blur`` (the views' median of their narrowest gaps over their fitted blur,
+detect.sharpness), ``detect_blur_px``, and ``detect_offset_gain_by_gap_to_blur``: the gain
+of every preset's corners pooled, by that ratio (the gaps seen apart or not).
+
 ``detect_cross_check``: the Hough lattice's verdict on each view's measured pose
 (recon.cross_check: the same ids, the same grid by a convention it states, ids that
 differ, or no word) and its time per view over the decode's.
@@ -19,6 +23,7 @@ differ, or no word) and its time per view over the decode's.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from pathlib import Path
@@ -61,6 +66,7 @@ def _bench_preset(name: str) -> dict:
     errs, found, visible, wrong, ratios, seconds, skipped = [], 0, 0, 0, [], [], []
     visible_used = 0  # of the views not skipped
     offsets_true, offsets_measured = [], []
+    corner_ratio, view_ratio, view_blur = [], [], []  # gap over blur (detect.sharpness)
     verdicts: dict[str, int] = {}
     check_ratios = []
     design_corners = scene.design.corners_m()
@@ -75,6 +81,9 @@ def _bench_preset(name: str) -> dict:
         )
         seconds.append(time.perf_counter() - t0)
         ratios.append(seconds[-1] / t_read)
+        if result.sharpness is not None:
+            view_ratio.append(result.sharpness.gap_to_blur)
+            view_blur.append(result.sharpness.blur_px)
         if result.skipped:
             skipped.append(f"{path.name}: {result.skipped}")
         else:
@@ -104,6 +113,7 @@ def _bench_preset(name: str) -> dict:
                 )[0]
                 offsets_true.append([d["u"], d["v"]] - reproj)
                 offsets_measured.append(obs.uv_px[j] - reproj)
+                corner_ratio.append(float(result.gap_to_blur[j]))
     return {
         "gain": _gain(offsets_true, offsets_measured),
         "cross_check": {**verdicts, "time_ratio": round(float(np.median(check_ratios)), 1)}
@@ -115,9 +125,33 @@ def _bench_preset(name: str) -> dict:
         "recall_used": found / max(visible_used, 1),
         "wrong": wrong,
         "ratio": float(np.median(ratios)),
+        "gap_to_blur": float(np.median(view_ratio)) if view_ratio else None,
+        "blur_px": float(np.median(view_blur)) if view_blur else None,
+        "offsets": (offsets_true, offsets_measured, corner_ratio),
         "seconds": round(float(np.median(seconds)), 3),
         "skipped": skipped,
     }
+
+
+# Bins of a corner's narrowest gap over its blur for the gain by sharpness (detect.sharpness).
+GAP_TO_BLUR_BINS = (0.0, 1.25, 1.75, 2.5, 3.5, 5.0, np.inf)
+
+
+def _gain_by_gap_to_blur(offsets: dict[str, tuple[list, list, list]]) -> dict[str, dict]:
+    """Give the gain (:func:`_gain`) and count of the corners by their narrowest gap over
+    their blur (``GAP_TO_BLUR_BINS``): every preset's pooled (``all``), and each preset's
+    (the pooled bins mix presets: the lowest are all et150-hard's)."""
+    out = {}
+    pooled = tuple([x for o in offsets.values() for x in o[i]] for i in range(3))
+    for name, (true, measured, ratio) in {"all": pooled, **offsets}.items():
+        ratio = np.array(ratio, float)
+        bins = {}
+        for lo, hi in itertools.pairwise(GAP_TO_BLUR_BINS):
+            rows = np.flatnonzero((ratio >= lo) & (ratio < hi))
+            gain = _gain([true[i] for i in rows], [measured[i] for i in rows])
+            bins[f"{lo:g}-{hi:g}"] = {"corners": len(rows), "gain": gain}
+        out[name] = bins
+    return out
 
 
 def _gain(true_px: list, measured_px: list) -> float | None:
@@ -136,11 +170,15 @@ def run() -> dict:
         k: {} for k in ("detect_px_median", "detect_px_p95", "detect_recall",
                         "detect_recall_views_used", "detect_wrong_ids",
                         "detect_time_ratio", "detect_time_s", "detect_skipped_images",
-                        "detect_offset_gain",
+                        "detect_offset_gain", "detect_gap_to_blur", "detect_blur_px",
                         "detect_cross_check")
     }  # fmt: skip
+    offsets = {}
     for name in preset_names():
         r = _bench_preset(name)
+        offsets[name] = r["offsets"]
+        out["detect_gap_to_blur"][name] = r["gap_to_blur"]  # median of the views'
+        out["detect_blur_px"][name] = r["blur_px"]
         out["detect_px_median"][name] = r["median"]
         out["detect_px_p95"][name] = r["p95"]
         out["detect_recall"][name] = r["recall"]
@@ -151,6 +189,9 @@ def run() -> dict:
         out["detect_skipped_images"][name] = r["skipped"]
         out["detect_offset_gain"][name] = r["gain"]
         out["detect_cross_check"][name] = r["cross_check"]
+    # How much of a facet's offset a corner carries, by how well its gaps are seen apart
+    # (the table of detect.sharpness).
+    out["detect_offset_gain_by_gap_to_blur"] = _gain_by_gap_to_blur(offsets)
     return out
 
 

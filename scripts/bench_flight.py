@@ -8,7 +8,12 @@ Renders each once into out/scenes/ and runs the job as ``troughscan reconstruct`
   rest on the prior and on the rest of the flight;
 - et150-hard (``flight_hard``, the same figures): one module on a bad day, 16 random
   oblique views (low sun, motion blur, strong distortion, heavy noise and JPEG), the
-  hardest flight the presets give.
+  hardest flight the presets give;
+- ``flight_canting_gain_by_gap_to_blur``: the canting those two flights, et150-orbit's
+  (the demo's) and et150-hard's with sharper pictures (no motion blur; and half the lens
+  blur as well) carry (measured on true canting over the facets), against their images'
+  median gap over blur (detect.sharpness). The first run renders the two sharper
+  flights, about 10 minutes.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 from bench_job import rendered
 
 from recon.analysis.score import score_against_truth
@@ -35,18 +41,37 @@ HARD_SCENE = "et150-hard"
 
 
 def run() -> dict:
-    """Give flight_canting_rmse_mrad, flight_canting_z_score, flight_corners_rms_mm, the
+    """Give flight_canting_rmse_mrad, flight_canting_z_score, flight_canting_gain (measured
+    on true canting), flight_gap_to_blur (the images' median), flight_corners_rms_mm, the
     images used, settled by the flight (recon.tied_ids) and left out, the wrong ids among
     the observations the reconstruction used, and the time, of et150-lawnmower; and the
     same of et150-hard under ``flight_hard``."""
     logging.getLogger("recon").setLevel(logging.ERROR)
     hard = _flight(HARD_SCENE)
-    return {**_flight(SCENE), "flight_hard": {k[len("flight_") :]: v for k, v in hard.items()}}
+    out = {**_flight(SCENE), "flight_hard": {k[len("flight_") :]: v for k, v in hard.items()}}
+    # The canting a flight carries as its gaps are seen apart or not (detect.sharpness).
+    series = {"et150-hard": hard, "et150-lawnmower": out, "et150-orbit": _flight("et150-orbit")}
+    for variant, conditions in SHARPER_HARD.items():
+        series[f"et150-hard-{variant}"] = _flight(HARD_SCENE, variant, conditions)
+    out["flight_canting_gain_by_gap_to_blur"] = {
+        name: {"gap_to_blur": f["flight_gap_to_blur"], "canting_gain": f["flight_canting_gain"]}
+        for name, f in series.items()
+    }
+    return out
 
 
-def _flight(scene: str) -> dict:
-    """Give the figures of the whole job on ``scene``'s flight, keyed flight_*."""
-    folder = rendered(scene)
+# et150-hard's flight with sharper pictures: its 4 px motion streak removed, and its lens
+# blur (1.2 px) halved as well.
+SHARPER_HARD = {
+    "no-motion-blur": {"motion_blur_px": 0.0},
+    "sharp": {"motion_blur_px": 0.0, "blur_px": 0.6},
+}
+
+
+def _flight(scene: str, variant: str = "", conditions: dict | None = None) -> dict:
+    """Give the figures of the whole job on ``scene``'s flight (or its ``variant`` under
+    other ``conditions``, bench_job.rendered), keyed flight_*."""
+    folder = rendered(scene, variant, conditions)
     truth = json.loads((folder / "truth.json").read_text())
     images = list_images(folder / "images")
     camera = load_camera(folder / "camera.json")
@@ -79,6 +104,12 @@ def _flight(scene: str) -> dict:
         "flight_scene": scene,
         "flight_canting_rmse_mrad": score["canting_rmse_mrad"],
         "flight_canting_z_score": score["canting_z_score_rms"],
+        # Canting measured against true (slope over the facets): short of 1 where the
+        # gaps were too narrow for the blur, as the flight's median gap over blur says.
+        "flight_canting_gain": {
+            a: round(v, 3) if np.isfinite(v) else None for a, v in score["canting_gain"].items()
+        },
+        "flight_gap_to_blur": _median_gap_to_blur(outcome.detections),
         "flight_corners_rms_mm": round(score["corners_rms_mm"], 3),
         "flight_images": len(images),
         "flight_images_used": len(images) - len(rec.skipped_images),
@@ -87,6 +118,12 @@ def _flight(scene: str) -> dict:
         "flight_skipped": [f"{s['image']}: {s['reason']}" for s in rec.skipped_images],
         "flight_s": round(seconds, 1),
     }
+
+
+def _median_gap_to_blur(detections) -> float | None:
+    """Give the median over the flight's images of their gap over blur (detect.sharpness)."""
+    ratios = [d.sharpness.gap_to_blur for d in detections if d.sharpness is not None]
+    return round(float(np.median(ratios)), 3) if ratios else None
 
 
 if __name__ == "__main__":

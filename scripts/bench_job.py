@@ -25,13 +25,20 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENE = "et150-orbit"
 
 
-def rendered(scene: str = SCENE) -> Path:
-    """Give the folder of the scene's rendered flight, rendering it if needed."""
+def rendered(scene: str = SCENE, variant: str = "", conditions: dict | None = None) -> Path:
+    """Give the folder of the scene's rendered flight, rendering it if needed; with
+    ``conditions`` (scene conditions changed from the preset's), of its ``variant`` so
+    named."""
+    from dataclasses import replace
+
     from scenes.config import load_scene
     from scenes.scene import write_scene
 
     config, folder = load_scene(scene)
-    out = ROOT / "out" / "scenes" / scene
+    name = f"{scene}-{variant}" if variant else scene
+    if conditions:
+        config = replace(config, name=name, conditions=replace(config.conditions, **conditions))
+    out = ROOT / "out" / "scenes" / name
     stamp = out / "scene.json"
     wanted = json.dumps(asdict(config), sort_keys=True)
     if not ((out / "truth.json").is_file() and stamp.is_file() and stamp.read_text() == wanted):

@@ -53,10 +53,20 @@ def test_score_is_zero_on_exact_corners_and_the_noise_on_noisy_ones() -> None:
     assert score["corners_rms_mm"] < 1e-9 and abs(score["focal_length_error_mm"]) < 1e-9
     assert score["intercept_error"] == pytest.approx(0.0, abs=1e-4)
     assert score["facets_scored"] == 28
+    for axis in "xyz":
+        assert score["canting_gain"][axis] == pytest.approx(1.0, abs=0.01)
+    # Corners moved only half as far from the design as the facets are: canting read at
+    # half its size (small angles), which the rmse alone does not tell from noise.
+    half = design.corners_m() + 0.5 * (true - design.corners_m())
+    short = reconstruction_from_corners(design, half, cov)
+    score = score_against_truth(analyse(short, config), short, truth)
+    for axis in "xy":
+        assert score["canting_gain"][axis] == pytest.approx(0.5, abs=0.02)
 
     noisy = reconstruction_from_corners(design, noisy_corners(true, cov, rng), cov)
     score = score_against_truth(analyse(noisy, config), noisy, truth)
     assert 0.15 < score["canting_rmse_mrad"]["y"] < 0.7
+    assert 0.8 < score["canting_gain"]["y"] < 1.2
     assert 0.6 < score["canting_z_score_rms"] < 1.4
     assert 0.6 < score["corners_rms_mm"] < 1.5
     assert abs(score["focal_length_error_mm"]) < 2.0

@@ -94,6 +94,17 @@ def truth_in_fitted_frame(true: dict, design) -> tuple[dict, np.ndarray]:
     return out, Rigid3(sim.rotation, np.zeros(3)).rotvec()
 
 
+def _slope(true: np.ndarray, measured: np.ndarray) -> float:
+    """Give the least-squares slope of ``measured`` on ``true`` (any shape) about their
+    means, over the entries where both are finite (NaN with fewer than three)."""
+    both = np.isfinite(true) & np.isfinite(measured)
+    if both.sum() < 3:
+        return float("nan")
+    t = true[both] - true[both].mean()
+    m = measured[both] - measured[both].mean()
+    return float(t @ m / (t @ t)) if t @ t > 0 else float("nan")
+
+
 def score_against_truth(analysis: Analysis, reconstruction: Reconstruction, truth: dict) -> dict:
     """Give the accuracy of an analysis against the truth of its scene.
 
@@ -108,7 +119,11 @@ def score_against_truth(analysis: Analysis, reconstruction: Reconstruction, trut
     Returns
     -------
     dict
-        ``canting_rmse_mrad`` {x, y, z}, ``canting_z_score_rms`` (all axes; and per axis),
+        ``canting_rmse_mrad`` {x, y, z}, ``canting_gain`` {x, y, z} (the least-squares
+        slope of measured on true canting over the facets, about their means: 1 when the
+        survey reads canting at its size, below when it reads it short, as where the gaps
+        were too narrow for the blur, detect.sharpness), ``canting_z_score_rms`` (all
+        axes; and per axis),
         ``offset_rmse_mm``, ``corners_rms_mm``, ``focal_length_error_mm`` (the same
         parabola fit on the measured corners and on the true ones where measured),
         ``intercept_error`` (measured-pose minus true-pose intercept factor, same rays),
@@ -151,6 +166,10 @@ def score_against_truth(analysis: Analysis, reconstruction: Reconstruction, trut
     intercept_error = analysis.module.intercept_factor - true_trace.module
     return {
         "canting_rmse_mrad": {a: rms(error[..., i]) for i, a in enumerate(_AXES)},
+        "canting_gain": {
+            a: _slope(true["canting_mrad"][..., i], analysis.canting_mrad[..., i])
+            for i, a in enumerate(_AXES)
+        },
         "canting_rmse_mrad_scene_frame": {a: rms(error_scene[..., i]) for i, a in enumerate(_AXES)},
         "frame_bias_mrad": {a: float(1e3 * frame_bias_rad[i]) for i, a in enumerate(_AXES)},
         "canting_z_score_rms": rms(z),
