@@ -129,6 +129,30 @@ def build_scene(config: SceneConfig, folder: Path | None = None) -> Scene:
     return Scene(config, design, camera, world, tuple(poses), priors, names)
 
 
+# What a rendered picture depends on besides its scene's config: this package's code and
+# the geometry it takes from recon.
+_RENDER_SOURCES = ("camera.py", "design.py", "transforms.py")
+
+
+def render_stamp(config: SceneConfig) -> str:
+    """Give a text that changes whenever ``config``'s pictures would render differently:
+    the config itself and a hash of the renderer's code. Caches of rendered flights keep
+    it beside them and render again when it differs (a cache keyed by the config alone
+    kept pictures of an older renderer)."""
+    import hashlib
+
+    import recon
+
+    digest = hashlib.sha256()
+    files = sorted(Path(__file__).parent.glob("*.py"))
+    files += [Path(recon.__file__).parent / name for name in _RENDER_SOURCES]
+    for path in files:
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    config_text = json.dumps(asdict(config), sort_keys=True)
+    return json.dumps({"config": json.loads(config_text), "code": digest.hexdigest()[:16]})
+
+
 def render_image(scene: Scene, index: int) -> bytes:
     """Give the encoded image of view ``index``."""
     cond = scene.config.conditions

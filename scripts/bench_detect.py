@@ -36,7 +36,7 @@ from recon.cross_check import cross_check
 from recon.detect_image import detect_image
 from recon.predict import predict
 from scenes.config import load_scene, preset_names
-from scenes.scene import build_scene, corner_truth, is_wrong_id, render_image
+from scenes.scene import build_scene, corner_truth, is_wrong_id, render_image, render_stamp
 
 log = logging.getLogger(__name__)
 
@@ -51,10 +51,20 @@ VIEWS = {
 
 def cached_view(scene, preset: str, index: int, root: Path = ROOT) -> Path:
     """Give the path of view ``index`` of ``preset`` in ``root``, rendering it the first
-    time."""
-    path = root / preset / scene.image_names[index]
+    time, and again once the scene or the renderer has changed (scenes.scene.render_stamp,
+    kept as render.json beside the views)."""
+    folder = root / preset
+    stamp = folder / "render.json"
+    wanted = render_stamp(scene.config)
+    if not (stamp.is_file() and stamp.read_text() == wanted):
+        if folder.is_dir():
+            for old in folder.iterdir():
+                if old.is_file():
+                    old.unlink()
+        folder.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(wanted)
+    path = folder / scene.image_names[index]
     if not path.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(render_image(scene, index))
     return path
 

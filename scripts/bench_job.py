@@ -12,7 +12,6 @@ import json
 import logging
 import resource
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 from recon.camera import load_camera
@@ -32,7 +31,7 @@ def rendered(scene: str = SCENE, variant: str = "", conditions: dict | None = No
     from dataclasses import replace
 
     from scenes.config import load_scene
-    from scenes.scene import write_scene
+    from scenes.scene import render_stamp, write_scene
 
     config, folder = load_scene(scene)
     name = f"{scene}-{variant}" if variant else scene
@@ -40,7 +39,7 @@ def rendered(scene: str = SCENE, variant: str = "", conditions: dict | None = No
         config = replace(config, name=name, conditions=replace(config.conditions, **conditions))
     out = ROOT / "out" / "scenes" / name
     stamp = out / "scene.json"
-    wanted = json.dumps(asdict(config), sort_keys=True)
+    wanted = render_stamp(config)  # the config and the renderer's code
     if not ((out / "truth.json").is_file() and stamp.is_file() and stamp.read_text() == wanted):
         write_scene(config, folder, out, workers=2)
         stamp.write_text(wanted)

@@ -6,7 +6,6 @@ import argparse
 import json
 import logging
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -43,11 +42,11 @@ def _render_once(scene: str, folder: Path, workers: int) -> float:
     import shutil
 
     from scenes.config import load_scene
-    from scenes.scene import write_scene
+    from scenes.scene import render_stamp, write_scene
 
     config, scene_folder = load_scene(scene)
     stamp = folder / "scene.json"
-    wanted = json.dumps(asdict(config), sort_keys=True)
+    wanted = render_stamp(config)  # the config and the renderer's code
     same = stamp.is_file() and stamp.read_text() == wanted
     if same and (folder / "truth.json").is_file():
         log.info("reusing the rendered flight in %s", folder)
@@ -102,9 +101,21 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _gaps_against_blur(outcome) -> str:
+    """Say the flight's median gap over blur (recon.image_sharpness) in a line."""
+    from recon.image_sharpness import flight_sharpness
+
+    sharp = flight_sharpness({d.image: d.sharpness for d in outcome.detections})
+    if sharp is None:
+        return "not measured"
+    seen = "not seen apart" if sharp["warning"] else "seen apart"
+    return f"{sharp['gap_to_blur']:.1f} times (blur {sharp['blur_px']:.2f} px): {seen}"
+
+
 def _print_table(args, outcome, score, pixels, render_s: float, total_s: float) -> None:
     rec = outcome.reconstruction
     rmse = score["canting_rmse_mrad"]
+    gain = score.get("canting_gain", {})
     d = pixels.distance_px
     median = float(np.median(d)) if len(d) else float("nan")
     p95 = float(np.percentile(d, 95)) if len(d) else float("nan")
@@ -117,6 +128,11 @@ def _print_table(args, outcome, score, pixels, render_s: float, total_s: float) 
         ("corners vs truth (3D)", f"{score.get('corners_rms_mm', nan):.2f} mm RMS"),
         ("canting RMSE vs truth", f"x {rmse['x']:.3f}  y {rmse['y']:.3f}  z {rmse['z']:.3f} mrad"),
         ("canting z-score RMS", f"{score.get('canting_z_score_rms', nan):.2f} (1: honest sigmas)"),
+        (
+            "canting carried (meas./true)",
+            f"x {gain.get('x', nan):.2f}  y {gain.get('y', nan):.2f} (1: read at its size)",
+        ),
+        ("facet gaps against the blur", _gaps_against_blur(outcome)),
         ("focal length error", f"{score.get('focal_length_error_mm', nan):.2f} mm"),
         ("intercept factor error", f"{100 * score.get('intercept_error', nan):.3f} %"),
         ("time: render, detect", f"{render_s:.0f} s, {t['detect_s']:.1f} s"),
