@@ -8,7 +8,7 @@ size. No setting of the detector gets that back; a lower flight (wider gaps in p
 shorter exposure (less motion blur) does, which is why a user is told.
 
 Measured on the bench views of the four presets (scripts/bench_detect.py,
-``detect_offset_gain_by_gap_to_blur``; 1439 corners): the share of a corner's true offset
+``detect_offset_gain_by_gap_to_blur``; 1437 corners): the share of a corner's true offset
 from the design that its measurement carries (the least-squares slope of measured on true
 offsets), by the corner's narrowest gap for its blur (gap over blur at the edge where that
 is the smaller):
@@ -16,17 +16,17 @@ is the smaller):
 =============  =======  ======
 gap / blur     corners  gain
 =============  =======  ======
-below 1.25     92       0.37
-1.25 - 1.75    121      0.61
-1.75 - 2.5     293      0.69
-2.5 - 3.5      353      0.87
-3.5 - 5        316      0.97
-above 5        264      1.00
+below 1.25     96       0.46
+1.25 - 1.75    112      0.62
+1.75 - 2.5     302      0.69
+2.5 - 3.5      344      0.85
+3.5 - 5        326      0.97
+above 5        257      1.00
 =============  =======  ======
 
 The bins mix presets: the lowest are all et150-hard's, and within its corners the gain
-hardly rises with the ratio (0.37 to 0.60 up to 3.5: its rim row reflects the ground, its
-views are oblique), where within et150-orbit's it rises from 0.75 (1.25 to 1.75) to 0.94
+hardly rises with the ratio (0.46 to 0.61 up to 3.5: its rim row reflects the ground, its
+views are oblique), where within et150-orbit's it rises from 0.79 (1.75 to 2.5) to 0.94
 (2.5 to 3.5). The ratio stands for the pictures' sharpness, not for every cause.
 
 A flight's reconstruction wins part of it back (it reads narrow column gaps by their
@@ -34,7 +34,7 @@ centre, recon/gap_pairs.py, and sees each facet from many sides), not all: measu
 against true canting over a flight's facets (about x, about y; scripts/bench_flight.py's
 ``flight_canting_gain_by_gap_to_blur``), by the flight's median of its images' gap over
 blur: et150-hard 1.4: 0.51, 0.55; et150-hard without its motion blur 1.7: 0.74, 0.67;
-et150-hard without it and with half its lens blur 2.9: 0.92, 0.88; et150-orbit 2.6: 1.01,
+et150-hard without it and with half its lens blur 2.9: 0.92, 0.88; et150-orbit 2.6: 1.00,
 1.00; et150-lawnmower 4.6: 0.99, 1.01.
 """
 

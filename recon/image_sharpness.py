@@ -9,7 +9,7 @@ canting over a flight's facets (the least-squares slope, about x and about y; re
 score's ``canting_gain``; scripts/bench_flight.py), by the flight's median gap over blur:
 et150-hard 1.4 (a 4 px motion streak, a 1.2 px lens blur) 0.51 and 0.55; et150-hard
 without the motion blur 1.7: 0.74 and 0.67; et150-hard without it and with half its lens
-blur 2.9: 0.92 and 0.88; et150-orbit 2.6: 1.01 and 1.00; et150-lawnmower 4.6: 0.99 and 1.01.
+blur 2.9: 0.92 and 0.88; et150-orbit 2.6: 1.00 and 1.00; et150-lawnmower 4.6: 0.99 and 1.01.
 A user
 cannot see that in the figures themselves, which look plausible, only smaller; so it is
 said, with what to change: fly lower (wider gaps in pixels) or expose shorter (less

@@ -96,16 +96,19 @@ def calibration(p: np.ndarray, y: np.ndarray) -> dict[str, str]:
 def run() -> dict:
     """Give the fitted weights and the calibration, in and out of sample."""
     config = replace(DetectConfig(), min_confidence=0.0)
-    train_x, train_y, test_x, test_y = [], [], [], []
+    train_x, train_y, test_x, test_y, test_preset = [], [], [], [], []
     for preset, views in VIEWS.items():
         for k, view in enumerate(views):
             x, y = _samples(preset, view, config)
             (train_x if k % 2 == 0 else test_x).append(x)
             (train_y if k % 2 == 0 else test_y).append(y)
+            if k % 2:
+                test_preset.append(np.full(len(y), preset))
             log.info("%s view %d: %d corners, %.0f %% within 0.5 px", preset, view, len(y),
                      100 * y.mean() if len(y) else 0)  # fmt: skip
     xa, ya = np.concatenate(train_x), np.concatenate(train_y).astype(float)
     xb, yb = np.concatenate(test_x), np.concatenate(test_y).astype(float)
+    preset_b = np.concatenate(test_preset)
     w = fit_logistic(xa, ya)
     now = weights(ConfidenceConfig())
 
@@ -119,6 +122,10 @@ def run() -> dict:
         "beyond_0.5px_share": {"fit": float(1 - ya.mean()), "held_out": float(1 - yb.mean())},
         "held_out_calibration_fitted": calibration(prob(xb, w), yb),
         "held_out_calibration_current": calibration(prob(xb, now), yb),
+        # Per preset: one threshold should mean the same under every set of conditions.
+        "held_out_calibration_current_by_preset": {
+            p: calibration(prob(xb[preset_b == p], now), yb[preset_b == p]) for p in VIEWS
+        },
         "fit_calibration_fitted": calibration(prob(xa, w), ya),
     }
 
