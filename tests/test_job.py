@@ -338,6 +338,7 @@ def test_demo_runs_end_to_end_on_a_small_scene(tmp_path):
     done = _cli("demo", "--scene", "small-fast", "--out", tmp_path, "--workers", 1)
     assert done.returncode == 0, done.stderr
     assert "canting RMSE vs truth" in done.stdout and "corner pixel error vs truth" in done.stdout
+    assert "canting carried" in done.stdout and ": seen apart" in done.stdout
     summary = json.loads((tmp_path / "demo.json").read_text())
     assert summary["pixels"]["matched"] > 30
     assert summary["pixels"]["median_px"] < 0.5
