@@ -25,9 +25,10 @@ above 5        257      1.00
 =============  =======  ======
 
 The bins mix presets: the lowest are all et150-hard's, and within its corners the gain
-hardly rises with the ratio (0.46 to 0.61 up to 3.5: its rim row reflects the ground, its
-views are oblique), where within et150-orbit's it rises from 0.79 (1.75 to 2.5) to 0.94
-(2.5 to 3.5). The ratio stands for the pictures' sharpness, not for every cause.
+hardly rises with the ratio (0.46 to 0.61 up to 3.5, too few corners beyond: its rim row
+reflects the ground, its views are oblique), where within et150-orbit's it is 0.79 from
+1.75 to 2.5, 0.94 from 2.5 to 3.5 and 1.05 beyond (0.86 on its 18 corners below 1.75).
+The ratio stands for the pictures' sharpness, not for every cause.
 
 A flight's reconstruction wins part of it back (it reads narrow column gaps by their
 centre, recon/gap_pairs.py, and sees each facet from many sides), not all: measured canting

@@ -35,8 +35,7 @@ def flight_sharpness(per_image: dict[str, Sharpness | None]) -> dict | None:
         ``gap_to_blur``), ``images_unresolved`` (how many), ``unresolved_below`` and
         ``marginal_below`` (the ratios of the two messages), ``warning`` (the flight's
         median below the first, or a third of its images: canting read short of its size)
-        and ``note`` (the median below the second: it may be, a little); empty strings
-        when not.
+        and ``note`` (the median below the second: it may be); empty strings when not.
     """
     known = {name: s for name, s in per_image.items() if s is not None}
     if not known:
@@ -54,17 +53,23 @@ def flight_sharpness(per_image: dict[str, Sharpness | None]) -> dict | None:
         f" {UNRESOLVED_GAP_TO_BLUR:g}"
     )
     warning = note = ""
-    if ratio < UNRESOLVED_GAP_TO_BLUR or 3 * unresolved >= len(known):
+    if ratio < UNRESOLVED_GAP_TO_BLUR:
         warning = (
             f"{seen}: gaps so narrow for the blur are read near their design width, and"
             " canting comes out smaller than it is (on synthetic flights, at about half"
             " its size at 1.4 times, 0.7 at 1.7); fly lower or expose shorter"
         )
+    elif 3 * unresolved >= len(known):
+        warning = (
+            f"{seen}: in those images the gaps are read near their design width, and the"
+            " canting of the facets seen mostly there may come out smaller than it is; fly"
+            " lower or expose shorter where they were taken"
+        )
     elif ratio < MARGINAL_GAP_TO_BLUR:
         note = (
-            f"{seen}: the gaps are barely seen apart, and canting may come out a little"
-            " smaller than it is (on synthetic views, corners at 1.75 to 2.5 times carried"
-            " 0.7 of their facets' offsets)"
+            f"{seen}: the gaps are barely seen apart, and canting may come out short of"
+            " its size (the synthetic flights measured read it at 0.7 of its size at 1.7"
+            " times, at its full size at 2.6)"
         )
     return {
         "blur_px": blur,

@@ -129,28 +129,39 @@ def build_scene(config: SceneConfig, folder: Path | None = None) -> Scene:
     return Scene(config, design, camera, world, tuple(poses), priors, names)
 
 
-# What a rendered picture depends on besides its scene's config: this package's code and
-# the geometry it takes from recon.
-_RENDER_SOURCES = ("camera.py", "design.py", "transforms.py")
+# The code a rendered picture depends on: the modules render_image reaches, and the
+# geometry they take from recon (not the truth's and the scoring's helpers, whose changes
+# would only force needless renders).
+_RENDER_MODULES = ("facets.py", "flight.py", "render.py", "scene.py", "tracer.py", "world.py")
+_RENDER_RECON = ("camera.py", "design.py", "transforms.py")
 
 
-def render_stamp(config: SceneConfig) -> str:
-    """Give a text that changes whenever ``config``'s pictures would render differently:
-    the config itself and a hash of the renderer's code. Caches of rendered flights keep
-    it beside them and render again when it differs (a cache keyed by the config alone
-    kept pictures of an older renderer)."""
+def render_stamp(scene: Scene) -> str:
+    """Give a text that changes whenever ``scene``'s pictures would render differently: its
+    config, its design (the config names it; the file may change), a hash of the
+    renderer's code, and the versions of the libraries that draw and encode them. Caches
+    of rendered flights keep it beside them and render again when it differs (a cache
+    keyed by the config alone kept pictures of an older renderer)."""
     import hashlib
+
+    import cv2
 
     import recon
 
     digest = hashlib.sha256()
-    files = sorted(Path(__file__).parent.glob("*.py"))
-    files += [Path(recon.__file__).parent / name for name in _RENDER_SOURCES]
-    for path in files:
+    here, geometry = Path(__file__).parent, Path(recon.__file__).parent
+    for path in [here / m for m in _RENDER_MODULES] + [geometry / m for m in _RENDER_RECON]:
         digest.update(path.name.encode())
         digest.update(path.read_bytes())
-    config_text = json.dumps(asdict(config), sort_keys=True)
-    return json.dumps({"config": json.loads(config_text), "code": digest.hexdigest()[:16]})
+    return json.dumps(
+        {
+            "config": json.loads(json.dumps(asdict(scene.config), sort_keys=True)),
+            "design": design_to_toml(scene.design),
+            "code": digest.hexdigest()[:16],
+            "libraries": {"opencv": cv2.__version__, "numpy": np.__version__},
+        },
+        sort_keys=True,
+    )
 
 
 def render_image(scene: Scene, index: int) -> bytes:

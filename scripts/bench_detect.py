@@ -34,6 +34,7 @@ import numpy as np
 from detect.preprocess import read_grey
 from recon.cross_check import cross_check
 from recon.detect_image import detect_image
+from recon.files import write_atomic
 from recon.predict import predict
 from scenes.config import load_scene, preset_names
 from scenes.scene import build_scene, corner_truth, is_wrong_id, render_image, render_stamp
@@ -55,17 +56,17 @@ def cached_view(scene, preset: str, index: int, root: Path = ROOT) -> Path:
     kept as render.json beside the views)."""
     folder = root / preset
     stamp = folder / "render.json"
-    wanted = render_stamp(scene.config)
+    wanted = render_stamp(scene)
     if not (stamp.is_file() and stamp.read_text() == wanted):
         if folder.is_dir():
             for old in folder.iterdir():
                 if old.is_file():
                     old.unlink()
         folder.mkdir(parents=True, exist_ok=True)
-        stamp.write_text(wanted)
+        write_atomic(stamp, wanted)
     path = folder / scene.image_names[index]
     if not path.exists():
-        path.write_bytes(render_image(scene, index))
+        write_atomic(path, render_image(scene, index))  # never a half-written view
     return path
 
 

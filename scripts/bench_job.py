@@ -28,10 +28,11 @@ def rendered(scene: str = SCENE, variant: str = "", conditions: dict | None = No
     """Give the folder of the scene's rendered flight, rendering it if needed; with
     ``conditions`` (scene conditions changed from the preset's), of its ``variant`` so
     named."""
+    import shutil
     from dataclasses import replace
 
     from scenes.config import load_scene
-    from scenes.scene import render_stamp, write_scene
+    from scenes.scene import build_scene, render_stamp, write_scene
 
     config, folder = load_scene(scene)
     name = f"{scene}-{variant}" if variant else scene
@@ -39,8 +40,10 @@ def rendered(scene: str = SCENE, variant: str = "", conditions: dict | None = No
         config = replace(config, name=name, conditions=replace(config.conditions, **conditions))
     out = ROOT / "out" / "scenes" / name
     stamp = out / "scene.json"
-    wanted = render_stamp(config)  # the config and the renderer's code
+    wanted = render_stamp(build_scene(config, folder))  # the scene and the renderer's code
     if not ((out / "truth.json").is_file() and stamp.is_file() and stamp.read_text() == wanted):
+        # Another scene's or renderer's pictures must not stay beside the new ones.
+        shutil.rmtree(out / "images", ignore_errors=True)
         write_scene(config, folder, out, workers=2)
         stamp.write_text(wanted)
     return out

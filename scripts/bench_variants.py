@@ -12,8 +12,8 @@ preset: ``variants_detect_px_median``, ``_p95``, ``_recall`` (visible corners fo
 the right id) and ``_wrong_ids`` per variant. The pictures change, so the detector's
 passes take other paths from the same priors: a corner read to fit a pose still pixels off
 (the failure these found: 9 corners 3.4 to 4 px off before the passes were read again
-until they settled) shows up here first. The renders are cached by variant name: delete
-the folder after changing one.
+until they settled) shows up here first. The renders are cached by variant name, and
+rendered again when the variant or the renderer changes (scenes.scene.render_stamp).
 """
 
 from __future__ import annotations

@@ -75,9 +75,9 @@ def test_a_flight_of_unresolved_gaps_is_warned_of():
     blurred = flight_sharpness({"a.jpg": image(below), "b.jpg": image(below), "c.jpg": image(4)})
     assert blurred["images_unresolved"] == 2 and blurred["gap_to_blur"] == below
     assert "2 of 3 images" in blurred["warning"] and "fly lower" in blurred["warning"]
-    # A third of the images unresolved is warned of, whatever the median.
+    # A third of the images unresolved is warned of, whatever the median, as theirs.
     mixed = {"a.jpg": image(below), "b.jpg": image(4.0), "c.jpg": image(4.0)}
-    assert flight_sharpness(mixed)["warning"]
+    assert "in those images" in flight_sharpness(mixed)["warning"]
     assert not flight_sharpness({**mixed, "d.jpg": image(4.0)})["warning"]
     assert flight_sharpness({"a.jpg": None}) is None
     assert MARGINAL_GAP_TO_BLUR > UNRESOLVED_GAP_TO_BLUR

@@ -42,11 +42,11 @@ def _render_once(scene: str, folder: Path, workers: int) -> float:
     import shutil
 
     from scenes.config import load_scene
-    from scenes.scene import render_stamp, write_scene
+    from scenes.scene import build_scene, render_stamp, write_scene
 
     config, scene_folder = load_scene(scene)
     stamp = folder / "scene.json"
-    wanted = render_stamp(config)  # the config and the renderer's code
+    wanted = render_stamp(build_scene(config, scene_folder))  # the scene and the renderer
     same = stamp.is_file() and stamp.read_text() == wanted
     if same and (folder / "truth.json").is_file():
         log.info("reusing the rendered flight in %s", folder)
@@ -108,7 +108,13 @@ def _gaps_against_blur(outcome) -> str:
     sharp = flight_sharpness({d.image: d.sharpness for d in outcome.detections})
     if sharp is None:
         return "not measured"
-    seen = "not seen apart" if sharp["warning"] else "seen apart"
+    seen = (
+        "not seen apart"
+        if sharp["warning"]
+        else "barely seen apart"
+        if sharp["note"]
+        else "seen apart"
+    )
     return f"{sharp['gap_to_blur']:.1f} times (blur {sharp['blur_px']:.2f} px): {seen}"
 
 
