@@ -182,3 +182,23 @@ def test_a_wrong_id_is_out_of_view_or_beyond_three_pixels():
     assert not is_wrong_id(uv, 102.9, 200.0)
     assert is_wrong_id(uv, 100.0, 203.1)
     assert is_wrong_id(np.array([np.nan, 200.0]), 100.0, 200.0)
+
+
+def test_a_render_stamp_changes_with_what_changes_the_pictures():
+    # A cache of rendered views is reused only while its stamp stands: the same scene
+    # gives the same stamp; another seed, other conditions or another design do not.
+    from dataclasses import replace
+
+    from scenes.scene import render_stamp
+
+    config, folder = load_scene("small-fast")
+    scene = build_scene(config, folder)
+    stamp = render_stamp(scene)
+    assert render_stamp(build_scene(config, folder)) == stamp
+    assert render_stamp(build_scene(replace(config, seed=config.seed + 1), folder)) != stamp
+    noisier = replace(config, conditions=replace(config.conditions, noise=0.02))
+    assert render_stamp(build_scene(noisier, folder)) != stamp
+    # The config names the design; the design's own numbers count too.
+    other = replace(scene, design=replace(scene.design, focal_length_m=1.0))
+    assert render_stamp(other) != stamp
+    assert json.loads(stamp)["libraries"]["opencv"]
