@@ -150,9 +150,13 @@ def test_html_opens_with_the_warning_of_gaps_too_narrow_for_the_blur(analysed) -
     sharp = flight_sharpness({"a.jpg": image(4.0)})
     page = report_html(rec, analysis, None, sharp)
     assert "4.0 times the blur" in page and "Warning:" not in page and "Note:" not in page
-    blurred = flight_sharpness({"a.jpg": image(1.1), "b.jpg": image(1.2)})
+    assert "Images too blurred" not in page
+    blurred = flight_sharpness({"a.jpg": image(1.1), "b.jpg": image(1.2), "c.jpg": image(3.0)})
     page = report_html(rec, analysis, None, blurred)
-    assert page.index("Warning: the facet gaps are 1.1 times") < page.index("<table")
+    assert page.index("Warning: the facet gaps are 1.2 times") < page.index("<table")
+    # The images to take again, the blurriest first, and only those.
+    table = page[page.index("Images too blurred") :]
+    assert table.index("a.jpg") < table.index("b.jpg") and "c.jpg" not in table
     assert "not measured" in report_html(rec, analysis)
 
 

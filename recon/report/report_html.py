@@ -180,6 +180,7 @@ def report_html(
                 {0, 1},
             ),
         ]
+    parts += _blurred_images(sharpness)
     all_facets = [(r, c) for r in range(design.n_rows) for c in range(design.n_cols)]
     parts += [
         "<h2>All facets</h2>",
@@ -196,6 +197,31 @@ def _sharpness_message(sharpness: dict | None) -> list[str]:
     if sharpness and sharpness.get("note"):
         return [f"<p class='note'>Note: {html.escape(sharpness['note'])}.</p>"]
     return []
+
+
+def _blurred_images(sharpness: dict | None) -> list[str]:
+    """Give the table of the images whose gaps were too narrow for their blur (the ones to
+    take again), from recon.image_sharpness's section; none when there are none."""
+    rows = [i for i in (sharpness or {}).get("images", []) if i.get("unresolved")]
+    if not rows:
+        return []
+    table = [
+        [
+            html.escape(str(i["image"])),
+            f"{i['blur_px']:.2f}",
+            f"{i['narrow_gap_px']:.1f}",
+            f"{i['gap_to_blur']:.2f}",
+            str(i["corners"]),
+        ]
+        for i in sorted(rows, key=lambda i: i["gap_to_blur"])
+    ]
+    return [
+        "<h2>Images too blurred for their gaps</h2>",
+        "<p class='note'>The gaps beside their corners are less than"
+        f" {sharpness['unresolved_below']:g} times their blur: their facets' offsets are read"
+        " short.</p>",
+        _table(["image", "blur (px, 1 sigma)", "gap (px)", "gap / blur", "corners"], table, {0}),
+    ]
 
 
 def _sharpness_line(sharpness: dict | None) -> str:
