@@ -39,6 +39,7 @@ class FlightOutcome:
     analysis: object
     detections: list[ImageResult]
     timings_s: dict = field(default_factory=dict)
+    sharpness: dict | None = None  # the pictures against their gaps (recon.image_sharpness)
 
 
 def image_size(path: Path) -> tuple[int, int] | None:
@@ -144,7 +145,7 @@ def run_flight(
     write_outputs(out, reconstruction, analysis, truth, extra)
     _write_colmap_model(out / "colmap", reconstruction)
     timings["write_s"] = time.perf_counter() - start
-    return FlightOutcome(reconstruction, analysis, detections, timings)
+    return FlightOutcome(reconstruction, analysis, detections, timings, sharpness)
 
 
 def _settle_tied(

@@ -109,7 +109,9 @@ def _flight(scene: str, variant: str = "", conditions: dict | None = None) -> di
         "flight_canting_gain": {
             a: round(v, 3) if np.isfinite(v) else None for a, v in score["canting_gain"].items()
         },
-        "flight_gap_to_blur": _median_gap_to_blur(outcome.detections),
+        "flight_gap_to_blur": (
+            None if outcome.sharpness is None else round(outcome.sharpness["gap_to_blur"], 3)
+        ),
         "flight_corners_rms_mm": round(score["corners_rms_mm"], 3),
         "flight_images": len(images),
         "flight_images_used": len(images) - len(rec.skipped_images),
@@ -118,12 +120,6 @@ def _flight(scene: str, variant: str = "", conditions: dict | None = None) -> di
         "flight_skipped": [f"{s['image']}: {s['reason']}" for s in rec.skipped_images],
         "flight_s": round(seconds, 1),
     }
-
-
-def _median_gap_to_blur(detections) -> float | None:
-    """Give the median over the flight's images of their gap over blur (detect.sharpness)."""
-    ratios = [d.sharpness.gap_to_blur for d in detections if d.sharpness is not None]
-    return round(float(np.median(ratios)), 3) if ratios else None
 
 
 if __name__ == "__main__":

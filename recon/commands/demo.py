@@ -103,9 +103,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _gaps_against_blur(outcome) -> str:
     """Say the flight's median gap over blur (recon.image_sharpness) in a line."""
-    from recon.image_sharpness import flight_sharpness
-
-    sharp = flight_sharpness({d.image: d.sharpness for d in outcome.detections})
+    sharp = outcome.sharpness
     if sharp is None:
         return "not measured"
     seen = (
