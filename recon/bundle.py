@@ -41,6 +41,13 @@ SOLVERS = ("schur_lm", "scipy")
 MAX_LEVERAGE = 0.9  # above, an observation's leave-one-out residual is 10x amplified noise
 
 
+# The covariances scale with the a-posteriori variance factor, floored here (px^2 per unit
+# weight): noise-free pixels (a synthetic test, truth put in) give a factor near 0, and
+# covariances of 1e-20 m^2 weighted the analysis's fits by 1e24 (its torsion fit failed
+# as singular). No detector reads corners to better than a few hundredths of a pixel.
+VARIANCE_FLOOR_PX2 = 0.02**2
+
+
 def _blas_threads(config: BundleConfig):
     """Give the BLAS-thread context of a solve: one thread for schur_lm (see there why)."""
     if config.solver == "schur_lm":
@@ -116,7 +123,8 @@ class BundleResult:
         ``0.5 * sum(weight * |residual|^2)`` over inliers, pixels^2.
     point_covariance_m2 : (P, 3, 3) ndarray or None
         Per-point covariance (m^2) in the gauge of the points' centroid, orientation and
-        scale; scaled by the a-posteriori variance factor. NaN for points not adjusted.
+        scale; scaled by the a-posteriori variance factor (at least VARIANCE_FLOOR_PX2).
+        NaN for points not adjusted.
     variance_factor : float
         ``sum(weight * r^2) / (observations - parameters + gauge)``: about 1 px^2 per
         unit weight for unit-variance noise.
@@ -541,7 +549,8 @@ def with_covariance(
             config,
         )
         layout = _layout(problem, config)
-        cov = _scaled_covariances(problem, layout, problem.x0, result.variance_factor, config)
+        variance = max(result.variance_factor, VARIANCE_FLOOR_PX2)
+        cov = _scaled_covariances(problem, layout, problem.x0, variance, config)
     return replace(result, point_covariance_m2=cov)
 
 
@@ -566,7 +575,7 @@ def _result(
     weighted = float(np.sum(weight * np.sum(reproj**2, 1)))
     dof = 2 * len(problem.obs) - problem.n_params + 7
     variance = weighted / dof if dof > 0 else float("nan")
-    cov = _scaled_covariances(problem, layout, x, variance, config)
+    cov = _scaled_covariances(problem, layout, x, max(variance, VARIANCE_FLOOR_PX2), config)
     rms = float(np.sqrt(np.mean(np.sum(reproj**2, 1))))
     elapsed = time.perf_counter() - start
     # The time stays out of the message (it is in time_s): reports repeat run to run.

@@ -329,21 +329,6 @@ def _fine(
     return _report(grey, camera, design, start, noise, config)
 
 
-def _put(
-    meas: CornerMeasurements, other: CornerMeasurements, rows: np.ndarray, which: np.ndarray
-) -> CornerMeasurements:
-    """Give ``meas`` with its corners ``rows`` (M,) replaced by ``other``'s ``which`` (M,)."""
-
-    def put(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        out = a.copy()
-        out[rows] = b[which]
-        return out
-
-    return CornerMeasurements(
-        **{f: put(getattr(meas, f), getattr(other, f)) for f in meas.__dataclass_fields__}
-    )
-
-
 def _second_look(
     grey: GreyImage, camera: Camera, design: TroughDesign, pose: Rigid3, pred: Prediction,
     meas: CornerMeasurements, reproj: np.ndarray, agreement: np.ndarray, noise: float,
@@ -376,7 +361,7 @@ def _second_look(
     take = np.flatnonzero(meas2.found & (agreement2 <= config.second_look_agree_px))
     agreement = agreement.copy()
     agreement[again[take]] = np.linalg.norm(meas2.uv_px[take] - reproj[again[take]], axis=1)
-    return _put(meas, meas2, again[take], take), agreement
+    return meas.with_rows(again[take], meas2, take), agreement
 
 
 def detect_image(

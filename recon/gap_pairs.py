@@ -33,6 +33,7 @@ from scipy.sparse.csgraph import connected_components
 
 from detect.observations import Observations
 from detect.settings import FromTable
+from recon.bundle import VARIANCE_FLOOR_PX2
 from recon.camera import Camera
 from recon.transforms import Rigid3
 
@@ -44,9 +45,6 @@ log = logging.getLogger(__name__)
 Y_PARTNER = {0: 3, 3: 0, 1: 2, 2: 1}
 X_PARTNER = {0: 1, 1: 0, 2: 3, 3: 2}
 ACROSS = {3: 0, 2: 1, 0: 3, 1: 2}
-# The lengths' rows and the covariance scale with the adjustment's variance factor, floored
-# here (px^2): noise-free pixels must not let the lengths vanish.
-_VARIANCE_FLOOR_PX2 = 0.02**2
 
 
 @dataclass(frozen=True)
@@ -439,10 +437,12 @@ def refine_gap_pairs(
     links = np.concatenate([seen.point[pairs], lengths[:, :2].astype(int)])
     graph = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(valid.size,) * 2)
     labels = connected_components(graph, directed=False)[1]
+    # The lengths' rows and the covariance scale with the variance factor, floored as the
+    # adjustment's covariances are (noise-free pixels must not let the lengths vanish).
     # The adjustment's variance factor carries the widths' misfit, which the chains leave
     # out: they are solved twice, the second time with the lengths weighted by their own
     # (pooled) variance factor, which also scales their covariance.
-    variance = max(variance_factor, _VARIANCE_FLOOR_PX2)
+    variance = max(variance_factor, VARIANCE_FLOOR_PX2)
     chain_members = [
         np.flatnonzero((labels == label) & observed)
         for label in np.unique(labels[seen.point[pairs[:, 0]]])
@@ -460,7 +460,7 @@ def refine_gap_pairs(
         dof = sum(s[4] for s in done)
         if dof <= 0:
             break
-        variance = max(sum(s[3] for s in done) / dof, _VARIANCE_FLOOR_PX2)
+        variance = max(sum(s[3] for s in done) / dof, VARIANCE_FLOOR_PX2)
     chains = len(done)
     unanchored = len(solved) - chains
     for members, chain in zip(chain_members, solved, strict=True):

@@ -9,7 +9,7 @@ from recon.analysis import AnalysisConfig, analyse
 from recon.analysis.chords import chord_slopes
 from recon.analysis.facet_fit import fit_facet
 from recon.analysis.focus import focus_deviation_mm, suggest_correction
-from recon.analysis.module import fit_focal_length
+from recon.analysis.module import fit_focal_length, torsion_slope
 from recon.analysis.simulate import (
     corner_covariances,
     noisy_corners,
@@ -174,6 +174,25 @@ def test_focal_length_is_free_in_the_fit() -> None:
     cov = np.broadcast_to(np.eye(3) * 1e-6, (len(x), 3, 3))
     focal, sigma, _ = fit_focal_length(points, cov)
     assert focal == pytest.approx(1.75, abs=1e-9) and sigma < 1e-3
+
+
+def test_torsion_is_the_weighted_trend_even_with_one_column_far_surer() -> None:
+    # Rotations exactly on a line: any weights give its slope. A column a billion times
+    # surer than the rest (noise-free corners) once made the normal equations singular.
+    y_m = np.array([0.85, 2.56, 4.27, 5.98, 7.69, 9.4, 11.11])
+    rotation_mrad = 0.3 - 0.05 * y_m
+    for sigma_mrad in (np.full(7, 0.05), np.array([1e-12, *np.full(6, 0.025)])):
+        slope, sigma = torsion_slope(y_m, rotation_mrad, sigma_mrad)
+        assert slope == pytest.approx(-0.05, abs=1e-9)
+        assert 0 < sigma < 1
+    # Equal sigmas: the slope's sigma is that of ordinary least squares.
+    _, sigma = torsion_slope(y_m, rotation_mrad, np.full(7, 0.05))
+    assert sigma == pytest.approx(0.05 / np.sqrt(np.sum((y_m - y_m.mean()) ** 2)), rel=1e-9)
+    # A column off the line pulls the trend by its weight.
+    bent = rotation_mrad + np.array([0.1, 0, 0, 0, 0, 0, 0])
+    slope_sure, _ = torsion_slope(y_m, bent, np.array([0.01, *np.full(6, 1.0)]))
+    slope_loose, _ = torsion_slope(y_m, bent, np.array([1.0, *np.full(6, 0.01)]))
+    assert abs(slope_loose + 0.05) < 1e-3 < abs(slope_sure + 0.05)
 
 
 def test_config_rejects_unknown_keys_and_bad_values() -> None:

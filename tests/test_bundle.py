@@ -9,7 +9,13 @@ import pytest
 from recon_fixtures import SyntheticBlock, module_block, with_noise, with_wrong_ids
 
 from recon.block import reconstruct_block
-from recon.bundle import BundleConfig, BundleResult, bundle_adjust, with_covariance
+from recon.bundle import (
+    VARIANCE_FLOOR_PX2,
+    BundleConfig,
+    BundleResult,
+    bundle_adjust,
+    with_covariance,
+)
 from recon.bundle_problem import build_problem
 from recon.design import load_design
 from recon.tracks import build_tracks, tracks_from_observations
@@ -68,6 +74,27 @@ def test_noisy_adjustment_within_bands_and_sigma_honest(name: str) -> None:
     # 0.3 px per axis: the residual radius RMS is 0.3 sqrt(2) less the parameters' share
     assert 0.30 < result.reprojection_rms_px < 0.43
     assert 0.06 < result.variance_factor < 0.12  # 0.3^2 px^2
+
+
+def test_noise_free_covariances_are_floored_not_vanishing() -> None:
+    # Exact pixels give a variance factor near 0; the covariances take the floor's instead
+    # (1e-20 m^2 weighted the analysis's fits by 1e24), the factor itself stays as found.
+    block = BLOCKS["small"]
+    exact = bundle_adjust(
+        block.camera, tracks_from_observations(block.observations), block.cams_from_world,
+        block.corners_trough_m,
+    )  # fmt: skip
+    noisy_tracks = tracks_from_observations(
+        with_noise(block.observations, 0.3, np.random.default_rng(14))
+    )
+    noisy = bundle_adjust(block.camera, noisy_tracks, block.cams_from_world, block.corners_trough_m)
+    assert exact.success and noisy.success
+    assert exact.variance_factor < 1e-12 < VARIANCE_FLOOR_PX2 < noisy.variance_factor
+    v = exact.point_valid & noisy.point_valid
+    # The same geometry to first order: covariance in proportion to the variance used.
+    ratio = exact.sigma_mm()[v] / noisy.sigma_mm()[v]
+    expected = np.sqrt(VARIANCE_FLOOR_PX2 / noisy.variance_factor)
+    assert np.allclose(ratio, expected, rtol=0.05)
 
 
 @pytest.mark.parametrize("solver", ["schur_lm", "scipy"])

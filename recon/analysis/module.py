@@ -88,10 +88,15 @@ def torsion_slope(
         return float("nan"), float("nan")
     y = np.asarray(y_m, float)[ok]
     design = np.stack([np.ones_like(y), y], axis=1)
-    w = 1.0 / sigma_mrad[ok] ** 2
-    normal = design.T @ (design * w[:, None])
-    coef = np.linalg.solve(normal, design.T @ (w * rotation_mrad[ok]))
-    return float(coef[1]), float(np.sqrt(np.linalg.inv(normal)[1, 1]))
+    # Solved by SVD of the rows scaled by the surest column's sigma over each one's: the
+    # normal equations lose a column far surer than the rest (noise-free corners) to
+    # rounding, and were singular then.
+    sigma = sigma_mrad[ok]
+    scale = sigma.min() / sigma
+    u, s, vt = np.linalg.svd(design * scale[:, None], full_matrices=False)
+    coef = vt.T @ ((u.T @ (scale * rotation_mrad[ok])) / s)
+    slope_var = float(np.sum((vt[:, 1] / s) ** 2))
+    return float(coef[1]), float(sigma.min() * np.sqrt(slope_var))
 
 
 def rms(values: np.ndarray) -> float:
