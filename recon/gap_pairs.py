@@ -2,11 +2,16 @@
 
 The column gaps of a module are narrow: the ET-150's are 10 mm, 2 px from the orbit's
 15 m, under the blur of the lens and the motion. The detector finds the dark line's centre
-to about 0.1 px in any image, but the two edges it is made of only with the design width
-as a prior, so a facet displaced across the gap is measured moving a part of the way (0.6
-of it on et150-orbit, none on et150-hard). Every image is pulled the same way, so the adjustment
-cannot undo it. On the demo's flight that bias was most of the canting error: 0.32 mrad,
-and 0.07 with the true widths and the measured centres.
+to about 0.1 px where the gap is at least 1.75 times the blur, but the two edges it is made
+of only with the design width as a prior, so a facet displaced across the gap is measured
+moving a part of the way (0.6 of it on et150-orbit, none on et150-hard). Every image is
+pulled the same way, so the adjustment cannot undo it. On the demo's flight that bias was
+most of the canting error: 0.32 mrad, and 0.07 with the true widths and the measured
+centres. Under a blur wider than that the centre is no longer read true either
+(scripts/bench_detect.py's ``detect_gap_readings``: 0.17 to 0.18 px RMS with a gain of
+0.83 to 0.92, against 0.06 to 0.08 px and 0.96 above), and this cannot undo that: on
+et150-hard's flight, true pixels carrying only the column gaps' measured centres read
+canting about x at 0.74 of its size.
 
 What the images do fix is the gap's centre line, each corner's place across its other edge
 (beside a row gap or the rim, wide enough to be read) and, with the glass, the rest: a

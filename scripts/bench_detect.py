@@ -16,6 +16,14 @@ survey underestimates canting).
 detect.sharpness), ``detect_blur_px``, and ``detect_offset_gain_by_gap_to_blur``: the gain
 of every preset's corners pooled, by that ratio (the gaps seen apart or not).
 
+``detect_gap_readings``: the gaps between facing corners read against the truth
+(scenes.gap_truth), column and row gaps apart: each gap's centre (the mean of its two
+corners) and width (their difference) along the line between them, as errors (RMS, px)
+and gains (1: the reading follows the facets, 0: it stays with the design); per preset,
+and every preset's pooled by the pair's gap over blur (``by_gap_to_blur``). The
+reconstruction reads a gap narrower than the blur by its centre (recon.gap_pairs): it
+needs a centre gain of 1 there, and any width gain.
+
 ``detect_cross_check``: the Hough lattice's verdict on each view's measured pose
 (recon.cross_check: the same ids, the same grid by a convention it states, ids that
 differ, or no word) and its time per view over the decode's.
@@ -37,6 +45,7 @@ from recon.detect_image import detect_image
 from recon.files import write_atomic
 from recon.predict import predict
 from scenes.config import load_scene, preset_names
+from scenes.gap_truth import KINDS, GapReadings, gap_readings, summary
 from scenes.scene import build_scene, corner_truth, is_wrong_id, render_image, render_stamp
 
 log = logging.getLogger(__name__)
@@ -81,6 +90,7 @@ def _bench_preset(name: str) -> dict:
     verdicts: dict[str, int] = {}
     check_ratios = []
     design_corners = scene.design.corners_m()
+    gaps: list[GapReadings] = []
     for i in views:
         path = cached_view(scene, name, i)
         t0 = time.perf_counter()
@@ -111,11 +121,13 @@ def _bench_preset(name: str) -> dict:
         if not result.skipped:
             visible_used += sum(d["visible"] for d in truth.values())
         obs = result.observations
+        true_px = np.full((len(obs), 2), np.nan)  # visible corners with the right id
         for j in range(len(obs)):
             d = truth[(int(obs.row[j]), int(obs.col[j]), int(obs.corner[j]))]
             if is_wrong_id(obs.uv_px[j], d["u"], d["v"]):
                 wrong += 1
             elif d["visible"]:
+                true_px[j] = (d["u"], d["v"])
                 found += 1
                 errs.append(float(np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"])))
                 reproj = scene.camera.project_world(
@@ -125,6 +137,14 @@ def _bench_preset(name: str) -> dict:
                 offsets_true.append([d["u"], d["v"]] - reproj)
                 offsets_measured.append(obs.uv_px[j] - reproj)
                 corner_ratio.append(float(result.gap_to_blur[j]))
+        if len(obs):
+            ids = np.stack([obs.row, obs.col, obs.corner], axis=1)
+            gaps.append(
+                gap_readings(
+                    scene.camera, scene.cam_from_world[i], design_corners, ids, obs.uv_px,
+                    true_px, result.gap_to_blur,
+                )
+            )  # fmt: skip
     return {
         "gain": _gain(offsets_true, offsets_measured),
         "cross_check": {**verdicts, "time_ratio": round(float(np.median(check_ratios)), 1)}
@@ -139,6 +159,7 @@ def _bench_preset(name: str) -> dict:
         "gap_to_blur": float(np.median(view_ratio)) if view_ratio else None,
         "blur_px": float(np.median(view_blur)) if view_blur else None,
         "offsets": (offsets_true, offsets_measured, corner_ratio),
+        "gaps": GapReadings.concatenate(gaps),
         "seconds": round(float(np.median(seconds)), 3),
         "skipped": skipped,
     }
@@ -165,6 +186,25 @@ def _gain_by_gap_to_blur(offsets: dict[str, tuple[list, list, list]]) -> dict[st
     return out
 
 
+def _by_kind(readings: GapReadings) -> dict[str, dict]:
+    """Give scenes.gap_truth's summary of the column gaps and of the row gaps."""
+    return {kind: summary(readings.subset(readings.kind == k)) for k, kind in enumerate(KINDS)}
+
+
+def _gap_readings(per_preset: dict[str, GapReadings]) -> dict:
+    """Give each preset's gap readings by kind, and every preset's pooled by the pairs'
+    gap over blur (``GAP_TO_BLUR_BINS``)."""
+    out: dict = {name: _by_kind(r) for name, r in per_preset.items()}
+    pooled = GapReadings.concatenate(list(per_preset.values()))
+    out["by_gap_to_blur"] = {
+        f"{lo:g}-{hi:g}": _by_kind(
+            pooled.subset((pooled.gap_to_blur >= lo) & (pooled.gap_to_blur < hi))
+        )
+        for lo, hi in itertools.pairwise(GAP_TO_BLUR_BINS)
+    }
+    return out
+
+
 def _gain(true_px: list, measured_px: list) -> float | None:
     """Give the slope of measured on true offsets (u and v pooled, through the origin)."""
     if len(true_px) < 10:
@@ -182,12 +222,13 @@ def run() -> dict:
                         "detect_recall_views_used", "detect_wrong_ids",
                         "detect_time_ratio", "detect_time_s", "detect_skipped_images",
                         "detect_offset_gain", "detect_gap_to_blur", "detect_blur_px",
-                        "detect_cross_check")
+                        "detect_cross_check", "detect_gap_readings")
     }  # fmt: skip
-    offsets = {}
+    offsets, gaps = {}, {}
     for name in preset_names():
         r = _bench_preset(name)
         offsets[name] = r["offsets"]
+        gaps[name] = r["gaps"]
         out["detect_gap_to_blur"][name] = r["gap_to_blur"]  # median of the views'
         out["detect_blur_px"][name] = r["blur_px"]
         out["detect_px_median"][name] = r["median"]
@@ -203,6 +244,8 @@ def run() -> dict:
     # How much of a facet's offset a corner carries, by how well its gaps are seen apart
     # (the table of detect.sharpness).
     out["detect_offset_gain_by_gap_to_blur"] = _gain_by_gap_to_blur(offsets)
+    # Whether the gaps' centres are read true where their widths are not (recon.gap_pairs).
+    out["detect_gap_readings"] = _gap_readings(gaps)
     return out
 
 
