@@ -43,7 +43,6 @@ from detect.subpixel import (
 from recon.camera import Camera
 from recon.coarse_pose import _box_count
 from recon.design import load_design
-from recon.detect_image import _put
 from recon.predict import PredictConfig, corner_edges_world, predict
 from recon.robust_pnp import robust_pnp
 from recon.transforms import Rigid3, look_at
@@ -309,7 +308,7 @@ def test_second_look_puts_only_the_rows_asked():
         )  # fmt: skip
 
     # A second look measured 2 corners; its second one goes to row 1 of the first look.
-    out = _put(meas([0.0, 0.0, 0.0]), meas([5.0, 7.0]), np.array([1]), np.array([1]))
+    out = meas([0.0, 0.0, 0.0]).with_rows(np.array([1]), meas([5.0, 7.0]), np.array([1]))
     np.testing.assert_array_equal(out.uv_px[:, 0], [0.0, 7.0, 0.0])
     np.testing.assert_array_equal(out.found, [False, True, False])
     np.testing.assert_array_equal(out.sigma_px, [0.0, 7.0, 0.0])

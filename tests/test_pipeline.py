@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from detect.observations import Observations
+from recon.analysis import analyse
+from recon.analysis.score import score_against_truth
 from recon.gap_pairs import GapPairConfig
 from recon.pipeline import PipelineConfig, ReconstructionError, reconstruct_from_observations
 from recon.transforms import umeyama
@@ -52,6 +54,23 @@ def test_noise_free_is_exact_up_to_the_frame(orbit):
     # Poses come back in the trough frame: near the truth, to the frame fit's bias.
     for pose, true in zip(rec.cams_from_trough, scene.cam_from_world, strict=True):
         assert np.linalg.norm(pose.centre() - true.centre()) < 0.05
+
+
+def test_noise_free_analysis_is_exact_and_its_sigmas_floored(orbit):
+    scene, truth = orbit
+    obs = truth_observations(truth)
+    priors = dict(zip(scene.image_names, scene.prior_cam_from_world, strict=True))
+    for config in (PipelineConfig(), PipelineConfig(gaps=GapPairConfig(enabled=False))):
+        rec = reconstruct_from_observations(obs, scene.camera, scene.design, priors, config)
+        analysis = analyse(rec)
+        score = score_against_truth(analysis, rec, truth)
+        assert max(score["canting_rmse_mrad"].values()) < 0.01
+        assert all(abs(g - 1.0) < 0.01 for g in score["canting_gain"].values())
+        # Exact pixels give a variance factor near 0: the sigmas are the covariance
+        # floor's (0.02 px), not 1e-12 mrad (which once made the torsion fit singular).
+        sigma = analysis.canting_sigma_mrad[..., :2]
+        assert np.all(np.isfinite(sigma)) and sigma.min() > 1e-3 and sigma.max() < 0.1
+        assert np.isfinite(analysis.module.torsion_mrad_per_m)
 
 
 def test_noisy_corners_within_bands_and_sigmas_honest(orbit):
