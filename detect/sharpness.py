@@ -34,8 +34,8 @@ A flight's reconstruction wins part of it back (it reads narrow column gaps by t
 centre, recon/gap_pairs.py, and sees each facet from many sides), not all: measured canting
 against true canting over a flight's facets (about x, about y; scripts/bench_flight.py's
 ``flight_canting_gain_by_gap_to_blur``), by the flight's median of its images' gap over
-blur: et150-hard 1.4: 0.51, 0.55; et150-hard without its motion blur 1.7: 0.74, 0.67;
-et150-hard without it and with half its lens blur 2.9: 0.92, 0.88; et150-orbit 2.6: 1.00,
+blur: et150-hard 1.4: 0.75, 0.68; et150-hard without its motion blur 1.7: 0.85, 0.78;
+et150-hard without it and with half its lens blur 2.9: 0.92, 0.87; et150-orbit 2.6: 1.00,
 1.00; et150-lawnmower 4.6: 0.99, 1.01.
 """
 
@@ -46,8 +46,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 # Below this median of gap over blur, a flight of such images reads canting short of its
-# size: et150-hard at 1.4 read it at about half its size, without its motion blur (1.7) at
-# about 0.7; et150-orbit (2.6) at its full size, et150-hard with a sharper lens (2.9) at
+# size: et150-hard at 1.4 read it at about 0.7 of its size, without its motion blur (1.7)
+# at about 0.8; et150-orbit (2.6) at its full size, et150-hard with a sharper lens (2.9) at
 # 0.9 (other causes than the blur there). Between this and MARGINAL_GAP_TO_BLUR the gaps
 # are barely seen apart: the bench's corners from 1.75 to 2.5 carry 0.69 of their offsets.
 UNRESOLVED_GAP_TO_BLUR = 2.0

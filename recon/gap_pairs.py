@@ -8,10 +8,10 @@ moving a part of the way (0.6 of it on et150-orbit, none on et150-hard). Every i
 pulled the same way, so the adjustment cannot undo it. On the demo's flight that bias was
 most of the canting error: 0.32 mrad, and 0.07 with the true widths and the measured
 centres. Under a blur wider than that the centre is no longer read true either
-(scripts/bench_detect.py's ``detect_gap_readings``: 0.17 to 0.18 px RMS with a gain of
-0.83 to 0.92, against 0.06 to 0.08 px and 0.96 above), and this cannot undo that: on
+(scripts/bench_detect.py's ``detect_gap_readings``: 0.19 to 0.25 px RMS with a gain of
+0.80 to 0.94, against 0.06 to 0.10 px and 0.96 above), which this cannot undo; on
 et150-hard's flight, true pixels carrying only the column gaps' measured centres read
-canting about x at 0.74 of its size.
+canting at 0.95 (about x) and 0.93 (about y) of its size.
 
 What the images do fix is the gap's centre line, each corner's place across its other edge
 (beside a row gap or the rim, wide enough to be read) and, with the glass, the rest: a

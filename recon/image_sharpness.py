@@ -7,9 +7,12 @@ design's, a facet's offset moves its edges in the picture by only part of what i
 and the whole survey reads canting short of its size. Measured canting against true
 canting over a flight's facets (the least-squares slope, about x and about y; recon.analysis.
 score's ``canting_gain``; scripts/bench_flight.py), by the flight's median gap over blur:
-et150-hard 1.4 (a 4 px motion streak, a 1.2 px lens blur) 0.51 and 0.55; et150-hard
-without the motion blur 1.7: 0.74 and 0.67; et150-hard without it and with half its lens
-blur 2.9: 0.92 and 0.88; et150-orbit 2.6: 1.00 and 1.00; et150-lawnmower 4.6: 0.99 and 1.01.
+et150-hard 1.4 (a 4 px motion streak, a 1.2 px lens blur) 0.75 and 0.68; et150-hard
+without the motion blur 1.7: 0.85 and 0.78; et150-hard without it and with half its lens
+blur 2.9: 0.92 and 0.87; et150-orbit 2.6: 1.00 and 1.00; et150-lawnmower 4.6: 0.99 and 1.01.
+(Before the detector reported its corners down to a confidence of 0.05, rather than 0.2,
+the first two were 0.51 and 0.55, 0.74 and 0.67: on a blurred flight those corners are
+most of what is seen of some facets.)
 A user
 cannot see that in the figures themselves, which look plausible, only smaller; so it is
 said, with what to change: fly lower (wider gaps in pixels) or expose shorter (less
@@ -56,8 +59,8 @@ def flight_sharpness(per_image: dict[str, Sharpness | None]) -> dict | None:
     if ratio < UNRESOLVED_GAP_TO_BLUR:
         warning = (
             f"{seen}: gaps so narrow for the blur are read near their design width, and"
-            " canting comes out smaller than it is (on synthetic flights, at about half"
-            " its size at 1.4 times, 0.7 at 1.7); fly lower or expose shorter"
+            " canting comes out smaller than it is (on synthetic flights, at about 0.7"
+            " of its size at 1.4 times, 0.8 at 1.7); fly lower or expose shorter"
         )
     elif 3 * unresolved >= len(known):
         warning = (
@@ -68,7 +71,7 @@ def flight_sharpness(per_image: dict[str, Sharpness | None]) -> dict | None:
     elif ratio < MARGINAL_GAP_TO_BLUR:
         note = (
             f"{seen}: the gaps are barely seen apart, and canting may come out short of"
-            " its size (the synthetic flights measured read it at 0.7 of its size at 1.7"
+            " its size (the synthetic flights measured read it at 0.8 of its size at 1.7"
             " times, at its full size at 2.6)"
         )
     return {
