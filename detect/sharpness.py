@@ -1,14 +1,16 @@
 """How sharp a picture is for its facet gaps: the edges' fitted blur against the gaps' widths.
 
 A gap between two facets narrower than a few blur sigmas no longer shows its two edges,
-only one dark line: its centre is read well, its width hardly at all, so the edge models
-(detect.edge_fit) hold it near the design's. A facet moved or canted then moves its edges
-in the picture by only part of what it should, and the survey reads canting short of its
-size. No setting of the detector gets that back; a lower flight (wider gaps in pixels) or a
-shorter exposure (less motion blur) does, which is why a user is told.
+only one dark line: its centre is read (to about 0.1 px down to 1.75 times the blur, 0.2
+px below: scripts/bench_detect.py's ``detect_gap_readings``), its width hardly at all, so
+the edge models (detect.edge_fit) hold it near the design's. A facet moved or canted then
+moves its edges in the picture by only part of what it should, and the survey reads
+canting short of its size. No setting of the detector gets all of it back; a lower flight
+(wider gaps in pixels) or a shorter exposure (less motion blur) does, which is why a user
+is told.
 
 Measured on the bench views of the four presets (scripts/bench_detect.py,
-``detect_offset_gain_by_gap_to_blur``; 1437 corners): the share of a corner's true offset
+``detect_offset_gain_by_gap_to_blur``; 1472 corners): the share of a corner's true offset
 from the design that its measurement carries (the least-squares slope of measured on true
 offsets), by the corner's narrowest gap for its blur (gap over blur at the edge where that
 is the smaller):
@@ -16,17 +18,17 @@ is the smaller):
 =============  =======  ======
 gap / blur     corners  gain
 =============  =======  ======
-below 1.25     96       0.46
-1.25 - 1.75    112      0.62
-1.75 - 2.5     302      0.69
-2.5 - 3.5      344      0.85
-3.5 - 5        326      0.97
+below 1.25     104      0.45
+1.25 - 1.75    127      0.64
+1.75 - 2.5     310      0.69
+2.5 - 3.5      346      0.85
+3.5 - 5        328      0.97
 above 5        257      1.00
 =============  =======  ======
 
 The bins mix presets: the lowest are all et150-hard's, and within its corners the gain
-hardly rises with the ratio (0.46 to 0.61 up to 3.5, too few corners beyond: its rim row
-reflects the ground, its views are oblique), where within et150-orbit's it is 0.79 from
+hardly rises with the ratio (0.45 to 0.63 up to 3.5, too few corners beyond: its rim row
+reflects the ground, its views are oblique), where within et150-orbit's it is 0.76 from
 1.75 to 2.5, 0.94 from 2.5 to 3.5 and 1.05 beyond (0.86 on its 18 corners below 1.75).
 The ratio stands for the pictures' sharpness, not for every cause.
 

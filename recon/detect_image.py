@@ -97,9 +97,10 @@ class DetectConfig:
     prior_sigma_m: float = 3.0
     columns: ColumnConfig = field(default_factory=ColumnConfig)
     # Corners below are not reported. Those from 0.05 to 0.2 are within 0.5 px one time in
-    # ten (a pixel off at the median), but the adjustment weights them by it, and on a
-    # blurred flight they are most of a facet's corners where its others are lost (the rim
-    # row): from 0.2 to 0.05, et150-hard's flight read canting at 0.75 / 0.68 of its size
+    # ten on et150-hard's flight (91 corners, a pixel off at the median; 20 % below 0.2 on
+    # scripts/fit_confidence.py's held-out views), but the adjustment weights them by it,
+    # and on a blurred flight they are most of what is seen of some facets (the rim row):
+    # from 0.2 to 0.05, et150-hard's flight read canting at 0.75 / 0.68 of its size
     # (x / y; 0.51 / 0.55 before), RMSE 1.04 / 1.08 mrad (1.09 / 1.73), and without its
     # motion blur 0.85 / 0.78 (0.74 / 0.66); et150-orbit's and -lawnmower's flights have
     # next to none of them, and read the same. No id came out wrong on any bench view.

@@ -8,10 +8,8 @@ moving a part of the way (0.6 of it on et150-orbit, none on et150-hard). Every i
 pulled the same way, so the adjustment cannot undo it. On the demo's flight that bias was
 most of the canting error: 0.32 mrad, and 0.07 with the true widths and the measured
 centres. Under a blur wider than that the centre is no longer read true either
-(scripts/bench_detect.py's ``detect_gap_readings``: 0.19 to 0.25 px RMS with a gain of
-0.80 to 0.94, against 0.06 to 0.10 px and 0.96 above), which this cannot undo; on
-et150-hard's flight, true pixels carrying only the column gaps' measured centres read
-canting at 0.95 (about x) and 0.93 (about y) of its size.
+(scripts/bench_detect.py's ``detect_gap_readings``: 0.19 to 0.25 px RMS with gains of
+0.80 to 0.94, against 0.06 to 0.12 px and 0.96 to 1.07 above), which this cannot undo.
 
 What the images do fix is the gap's centre line, each corner's place across its other edge
 (beside a row gap or the rim, wide enough to be read) and, with the glass, the rest: a
@@ -403,8 +401,9 @@ def refine_gap_pairs(
     design_corners_m : (R, C, 4, 3) ndarray
         The design's corners (their y-edge lengths, and the gaps' directions in each image).
     variance_factor : float
-        The adjustment's variance of unit weight (px^2), floored at (0.02 px)^2: scales the
-        lengths' rows and the covariance.
+        The adjustment's variance of unit weight (px^2), as found: floored at
+        VARIANCE_FLOOR_PX2 (as the adjustment's covariances are), it scales the lengths'
+        rows, the covariance, and the corners' own part of ``cov_m2``.
     config : GapPairConfig, optional
 
     Returns
@@ -447,7 +446,10 @@ def refine_gap_pairs(
     # The adjustment's variance factor carries the widths' misfit, which the chains leave
     # out: they are solved twice, the second time with the lengths weighted by their own
     # (pooled) variance factor, which also scales their covariance.
-    variance = max(variance_factor, VARIANCE_FLOOR_PX2)
+    # The variance the adjustment scaled ``cov_m2`` by (floored alike): the corners' own
+    # part, taken out of it to leave the cameras', is scaled the same.
+    adjusted_variance = max(variance_factor, VARIANCE_FLOOR_PX2)
+    variance = adjusted_variance
     chain_members = [
         np.flatnonzero((labels == label) & observed)
         for label in np.unique(labels[seen.point[pairs[:, 0]]])
@@ -477,7 +479,7 @@ def refine_gap_pairs(
         for q, p in enumerate(members):
             block = variance * cov[3 * q : 3 * q + 3, 3 * q : 3 * q + 3]
             out_cov.reshape(-1, 3, 3)[p] = block + _camera_part(
-                cov_m2.reshape(-1, 3, 3)[p], info[q], variance_factor
+                cov_m2.reshape(-1, 3, 3)[p], info[q], adjusted_variance
             )
     if unanchored:
         log.warning("gaps: %d chains had no anchor and were left as adjusted", unanchored)

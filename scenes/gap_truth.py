@@ -34,19 +34,26 @@ class GapReadings:
 
     Attributes
     ----------
+    first : (P, 3) int ndarray
+        Row, col, corner of the pair's corner on the gap's near side (the lower column or
+        row); the other is the corner facing it (``ACROSS_COLUMN_GAP``, ``ACROSS_ROW_GAP``).
     kind : (P,) int ndarray
         0: a column gap (between columns, across the trough axis), 1: a row gap.
+    width_design_px : (P,) ndarray
+        The gap's width as the design draws it in the picture (between the two corners).
     centre_true_px, centre_measured_px : (P,) ndarray
         The gap's centre, true and as read, less the design's, along the line between
         the two corners (px).
     width_true_px, width_measured_px : (P,) ndarray
         Its width likewise (px; positive: wider than the design).
     gap_to_blur : (P,) ndarray
-        The smaller of the two corners' narrowest gap over blur (detect.sharpness; NaN
-        where not known).
+        The smaller of the two corners' narrowest gap over blur (detect.sharpness): the
+        one known where only one is, NaN where neither is.
     """
 
+    first: np.ndarray
     kind: np.ndarray
+    width_design_px: np.ndarray
     centre_true_px: np.ndarray
     centre_measured_px: np.ndarray
     width_true_px: np.ndarray
@@ -61,7 +68,8 @@ class GapReadings:
         """Give the readings of ``parts`` together."""
         fields = cls.__dataclass_fields__
         if not parts:
-            return cls(**{f: np.zeros(0, int if f == "kind" else float) for f in fields})
+            empty = {f: np.zeros(0) for f in fields}
+            return cls(**{**empty, "first": np.zeros((0, 3), np.int64), "kind": np.zeros(0, int)})
         return cls(**{f: np.concatenate([getattr(p, f) for p in parts]) for f in fields})
 
     def subset(self, mask: np.ndarray) -> GapReadings:
@@ -93,11 +101,27 @@ def gap_readings(
         Where each was read, and its true pixel (NaN rows are left out).
     gap_to_blur : (N,) ndarray, optional
         Each corner's narrowest gap over blur.
+
+    Returns
+    -------
+    GapReadings
+        Every pair of facing corners both read and with a truth.
+
+    Raises
+    ------
+    ValueError
+        The arrays do not have one row per corner.
     """
     ids = np.asarray(ids, np.int64).reshape(-1, 3)
     measured = np.asarray(measured_px, float).reshape(-1, 2)
     true = np.asarray(true_px, float).reshape(-1, 2)
+    design = np.asarray(design_corners_m, float)
     ratio = np.full(len(ids), np.nan) if gap_to_blur is None else np.asarray(gap_to_blur, float)
+    if not len(measured) == len(true) == len(ratio) == len(ids):
+        raise ValueError(
+            f"gap_readings: {len(ids)} ids, {len(measured)} measured, {len(true)} true pixels"
+            f" and {len(ratio)} gap-to-blur values: one of each per corner"
+        )
     row_of = {tuple(i): j for j, i in enumerate(ids.tolist())}
     a_rows, b_rows, kinds = [], [], []
     for j, (r, c, k) in enumerate(ids.tolist()):
@@ -114,19 +138,19 @@ def gap_readings(
     ok = np.isfinite(measured[a]).all(1) & np.isfinite(measured[b]).all(1)
     ok &= np.isfinite(true[a]).all(1) & np.isfinite(true[b]).all(1)
     a, b, kind = a[ok], b[ok], np.array(kinds, np.int64)[ok]
-    flat = np.asarray(design_corners_m, float).reshape(-1, 4, 3)
-    n_cols = design_corners_m.shape[1]
-    design_of = lambda rows: flat[ids[rows, 0] * n_cols + ids[rows, 1], ids[rows, 2]]  # noqa: E731
-    design_a = camera.project_world(design_of(a), cam_from_world)
-    design_b = camera.project_world(design_of(b), cam_from_world)
+    design_a = camera.project_world(design[ids[a, 0], ids[a, 1], ids[a, 2]], cam_from_world)
+    design_b = camera.project_world(design[ids[b, 0], ids[b, 1], ids[b, 2]], cam_from_world)
     line = design_b - design_a
-    line /= np.maximum(np.linalg.norm(line, axis=1, keepdims=True), 1e-12)
+    width_design = np.linalg.norm(line, axis=1)
+    line /= np.maximum(width_design, 1e-12)[:, None]
 
     def along(v: np.ndarray) -> np.ndarray:
         return np.einsum("ij,ij->i", v, line)
 
     return GapReadings(
+        ids[a],
         kind,
+        width_design,
         along((true[a] + true[b] - design_a - design_b) / 2),
         along((measured[a] + measured[b] - design_a - design_b) / 2),
         along(true[b] - true[a] - design_b + design_a),
@@ -136,8 +160,9 @@ def gap_readings(
 
 
 def _slope(true: np.ndarray, measured: np.ndarray) -> float | None:
-    """Give the slope of ``measured`` on ``true`` (with an intercept), or None when the
-    true values hardly vary (fewer than 10, or a spread under 0.01 px)."""
+    """Give the slope of ``measured`` on ``true`` (with an intercept: a shift common to
+    them, such as the pose's, does not count), or None when the true values hardly vary
+    (fewer than 10, or a spread under 0.01 px)."""
     if len(true) < 10 or np.std(true) < 0.01:
         return None
     return float(np.polyfit(true, measured, 1)[0])
@@ -146,14 +171,15 @@ def _slope(true: np.ndarray, measured: np.ndarray) -> float | None:
 def summary(readings: GapReadings) -> dict:
     """Give ``pairs``, ``centre_rms_px`` (the centre's error), ``centre_gain``,
     ``width_rms_px`` and ``width_gain`` of ``readings`` (None where there are too few)."""
-    n = len(readings)
-    centre_err = readings.centre_measured_px - readings.centre_true_px
-    width_err = readings.width_measured_px - readings.width_true_px
-    rms = lambda e: float(np.sqrt(np.mean(e**2))) if n else None  # noqa: E731
     return {
-        "pairs": n,
-        "centre_rms_px": rms(centre_err),
+        "pairs": len(readings),
+        "centre_rms_px": _rms(readings.centre_measured_px - readings.centre_true_px),
         "centre_gain": _slope(readings.centre_true_px, readings.centre_measured_px),
-        "width_rms_px": rms(width_err),
+        "width_rms_px": _rms(readings.width_measured_px - readings.width_true_px),
         "width_gain": _slope(readings.width_true_px, readings.width_measured_px),
     }
+
+
+def _rms(error_px: np.ndarray) -> float | None:
+    """Give the RMS of ``error_px``, None when empty."""
+    return float(np.sqrt(np.mean(error_px**2))) if len(error_px) else None

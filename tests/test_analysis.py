@@ -184,7 +184,10 @@ def test_torsion_is_the_weighted_trend_even_with_one_column_far_surer() -> None:
     for sigma_mrad in (np.full(7, 0.05), np.array([1e-12, *np.full(6, 0.025)])):
         slope, sigma = torsion_slope(y_m, rotation_mrad, sigma_mrad)
         assert slope == pytest.approx(-0.05, abs=1e-9)
-        assert 0 < sigma < 1
+    # The sure column holds the line's point: the slope's sigma is that of a line through
+    # it fitted to the others, 0.025 / sqrt(sum (y - y0)^2).
+    _, sigma = torsion_slope(y_m, rotation_mrad, np.array([1e-12, *np.full(6, 0.025)]))
+    assert sigma == pytest.approx(0.025 / np.sqrt(np.sum((y_m[1:] - y_m[0]) ** 2)), rel=1e-6)
     # Equal sigmas: the slope's sigma is that of ordinary least squares.
     _, sigma = torsion_slope(y_m, rotation_mrad, np.full(7, 0.05))
     assert sigma == pytest.approx(0.05 / np.sqrt(np.sum((y_m - y_m.mean()) ** 2)), rel=1e-9)

@@ -7,6 +7,7 @@ import pytest
 
 from recon.analysis import AnalysisConfig, analyse
 from recon.analysis.score import score_against_truth
+from recon.bundle import VARIANCE_FLOOR_PX2
 from recon.checks import InputError
 from recon.gap_pairs import GapPairConfig, refine_gap_pairs
 from recon.job_config import load_job_config
@@ -81,6 +82,10 @@ def test_noise_free_gap_centres_give_the_true_corners(orbit):
     tiny = _refine(scene, obs, start, variance_factor=1e-14)
     assert tiny.chains == 8
     assert np.max(1e3 * np.linalg.norm(tiny.corners_m - true, axis=-1)) < 0.02
+    # ... and the covariances the floor's, as the adjustment's are: the same as at the
+    # floor itself (the corners' own part of the adjusted covariance scaled alike).
+    floor = _refine(scene, obs, start, variance_factor=VARIANCE_FLOOR_PX2)
+    np.testing.assert_allclose(tiny.cov_m2, floor.cov_m2, rtol=1e-9, atol=0.0)
 
 
 def test_lone_observations_count_across_their_x_edge(orbit):

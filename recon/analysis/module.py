@@ -88,9 +88,9 @@ def torsion_slope(
         return float("nan"), float("nan")
     y = np.asarray(y_m, float)[ok]
     design = np.stack([np.ones_like(y), y], axis=1)
-    # Solved by SVD of the rows scaled by the surest column's sigma over each one's: the
-    # normal equations lose a column far surer than the rest (noise-free corners) to
-    # rounding, and were singular then.
+    # Solved by SVD of the whitened rows (each scaled by the surest column's sigma over its
+    # own, which keeps them near 1): the normal equations square the conditioning, and lost
+    # a column far surer than the rest (noise-free corners) to rounding, singular then.
     sigma = sigma_mrad[ok]
     scale = sigma.min() / sigma
     u, s, vt = np.linalg.svd(design * scale[:, None], full_matrices=False)
