@@ -52,6 +52,8 @@ class EdgeFitConfig:
     # as the square of how much wider (0: the same prior for every gap).
     width_prior_free_sigmas: float = 2.5
     sigma0_px: float = 1.0  # starting blur (1 sigma of a Gaussian)
+    # A profile whose step (px, and log blur) falls below this is left where it is.
+    converged_px: float = 1e-4
     max_move_px: float = 1.5  # a fit moving farther from its start is not trusted
     sigma_range_px: tuple[float, float] = (0.2, 4.0)  # fitted blur outside: not trusted
 
@@ -353,6 +355,10 @@ class _Profiles:
         yw = np.nan_to_num(y) * w
         return cls(w, yw, _dot(w, w), _dot(yw, w))
 
+    def rows(self, index: np.ndarray) -> _Profiles:
+        """Give the profiles at ``index`` (K,) only."""
+        return _Profiles(self.w[index], self.yw[index], self.sum_w[index], self.sum_yw[index])
+
 
 def _step_sums(data: _Profiles, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Give the sums over each row of a weighted step ``p`` (M, W) times the weights,
@@ -591,27 +597,39 @@ def fit_window_profiles(
         width_sd = config.width_prior_share * np.maximum(width0, 0.5)
     n_used = np.maximum(w.sum(axis=1), 1.0)
     step = 1e-3
+    # Each profile is iterated until its step falls below ``converged_px`` (the rest of
+    # its path is shorter still), then left: on the bench views half the gap fits and
+    # most step fits settle in three iterations, and the fits cost 12 to 25 % less,
+    # their edges within 2e-4 px of eight iterations'.
+    active = np.arange(m)
     for _ in range(config.iterations):
-        r0, jac = _residuals(data, s, theta, two, step)
+        th = theta[active]
+        part = data if len(active) == m else data.rows(active)
+        r0, jac = _residuals(part, s[active], th, two, step)
         jtj, jtr = _normal_equations(jac, r0)
         if prior:
             # One more residual, (width - design) / sd in units of the data's RMS.
-            rms = np.sqrt((r0**2).sum(axis=1) / np.maximum(n_used - 5.0, 1.0))
-            sd = width_sd
+            rms = np.sqrt((r0**2).sum(axis=1) / np.maximum(n_used[active] - 5.0, 1.0))
+            design, sd = width0[active], width_sd[active]
             if config.width_prior_free_sigmas > 0:
-                blur = np.exp(theta[:, -1])
-                sd = sd * np.maximum(1.0, width0 / (config.width_prior_free_sigmas * blur)) ** 2
+                blur = np.exp(th[:, -1])
+                sd = sd * np.maximum(1.0, design / (config.width_prior_free_sigmas * blur)) ** 2
             scale = config.width_prior_weight * rms / sd
             jtj[:, 1, 1] += scale**2
-            jtr[:, 1] += scale**2 * (theta[:, 1] - width0)
+            jtr[:, 1] += scale**2 * (th[:, 1] - design)
         delta = -_solve_spd(jtj, jtr)
         if two:
             # A gap narrower than the blur trades width against depth: keep its design
             # width there (the centre line is still fitted), free it where it is wide.
-            delta[width0 < config.free_width_min_px, 1] = 0.0
-        theta += np.clip(delta, -0.5, 0.5)
+            delta[width0[active] < config.free_width_min_px, 1] = 0.0
+        delta = np.clip(delta, -0.5, 0.5)
+        th += delta
         if two:
-            theta[:, 1] = np.maximum(theta[:, 1], 0.1)
+            th[:, 1] = np.maximum(th[:, 1], 0.1)
+        theta[active] = th
+        active = active[np.abs(delta).max(axis=1) > config.converged_px]
+        if not len(active):
+            break
     sigma = np.exp(theta[:, -1])[:, None]
     phi1 = _step_value(s - theta[:, 0:1], sigma, w)
     phi2 = _step_value(s - (theta[:, 0:1] + theta[:, 1:2]), sigma, w) if two else None

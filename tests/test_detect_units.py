@@ -159,6 +159,32 @@ def test_moved_step_from_its_series_equals_erf():
         assert np.abs(step.blurred(1.0 - np.exp(-1e-3)) - moved_blur).max() < tol
 
 
+def test_profiles_left_once_converged_end_where_iterating_on_would_leave_them():
+    # Narrow gaps under blur and noise (some settle in three steps, some need all eight):
+    # a profile left once its step falls below converged_px ends within 2e-4 px of where
+    # all eight iterations take it (three leave some 0.4 px short); a looser threshold
+    # ends farther.
+    rng = np.random.default_rng(11)
+    edge = rng.uniform(-1.0, 1.0, 300)
+    width = 2.5 + rng.normal(0.0, 0.4, 300)
+    s = np.arange(-10, 14, 0.5)
+
+    def step(at: np.ndarray) -> np.ndarray:
+        return 0.5 * (1 + erf((s[None, :] - at[:, None]) / (np.sqrt(2) * 1.2)))
+
+    linear = 0.6 * (1 - step(edge)) + 0.1 * (step(edge) - step(edge + width))
+    linear += 0.45 * step(edge + width) + rng.normal(0.0, 0.02, (300, len(s)))
+    start = edge + rng.uniform(-0.7, 0.7, 300)
+    every = fit_edge_models(linear, s, start, start + 2.5, None, EdgeFitConfig(converged_px=0.0))
+    left = fit_edge_models(linear, s, start, start + 2.5, None, EdgeFitConfig())
+    loose = fit_edge_models(linear, s, start, start + 2.5, None, EdgeFitConfig(converged_px=0.05))
+    assert np.array_equal(every.ok, left.ok)
+    both = every.ok & left.ok
+    assert np.abs(left.edge_px - every.edge_px)[both].max() < 2e-4
+    assert np.abs(left.far_edge_px - every.far_edge_px)[both].max() < 2e-4
+    assert np.abs(loose.edge_px - every.edge_px)[both].max() > 1e-3  # the test can tell
+
+
 def test_fit_from_window_samples_equals_fit_from_whole_profiles():
     rng = np.random.default_rng(3)
     image = rng.integers(0, 256, (60, 80)).astype(np.uint8)
