@@ -24,6 +24,10 @@ and every preset's pooled by the pair's gap over blur (``by_gap_to_blur``). The
 reconstruction reads a gap narrower than the blur by its centre (recon.gap_pairs): it
 needs a centre gain of 1 there, and any width gain.
 
+``detect_short_stretch``: median, p95, recall, wrong ids and time ratio per preset with each
+corner read from the first stretch of its edges only (no long stretch): what the long
+stretch, most of the detection time, buys.
+
 ``detect_cross_check``: the Hough lattice's verdict on each view's measured pose
 (recon.cross_check: the same ids, the same grid by a convention it states, ids that
 differ, or no word) and its time per view over the decode's.
@@ -34,6 +38,7 @@ from __future__ import annotations
 import itertools
 import logging
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -41,7 +46,7 @@ import numpy as np
 
 from detect.preprocess import read_grey
 from recon.cross_check import cross_check
-from recon.detect_image import detect_image
+from recon.detect_image import DetectConfig, detect_image
 from recon.files import write_atomic
 from recon.predict import predict
 from scenes.config import load_scene, preset_names
@@ -79,7 +84,8 @@ def cached_view(scene, preset: str, index: int, root: Path = ROOT) -> Path:
     return path
 
 
-def _bench_preset(name: str) -> dict:
+def _bench_preset(name: str, detect_config: DetectConfig | None = None) -> dict:
+    detect_config = detect_config or DetectConfig()
     config, folder = load_scene(name)
     scene = build_scene(config, folder)
     views = VIEWS.get(name, (0,))
@@ -98,8 +104,9 @@ def _bench_preset(name: str) -> dict:
         t_read = time.perf_counter() - t0
         t0 = time.perf_counter()
         result = detect_image(
-            path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[i]
-        )
+            path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[i],
+            detect_config,
+        )  # fmt: skip
         seconds.append(time.perf_counter() - t0)
         ratios.append(seconds[-1] / t_read)
         if result.sharpness is not None:
@@ -246,6 +253,20 @@ def run() -> dict:
     out["detect_offset_gain_by_gap_to_blur"] = _gain_by_gap_to_blur(offsets)
     # Whether the gaps' centres are read true where their widths are not (recon.gap_pairs).
     out["detect_gap_readings"] = _gap_readings(gaps)
+    out["detect_short_stretch"] = _short_stretch()
+    return out
+
+
+def _short_stretch() -> dict[str, dict]:
+    """Give each preset's median, p95, recall and time ratio with the corners read from
+    their edges' first stretch only (detect.corners' ``long_reach_px`` 0): what the long
+    stretch, most of the detector's time, buys."""
+    base = DetectConfig()
+    short = replace(base, corners=replace(base.corners, long_reach_px=0.0))
+    out = {}
+    for name in preset_names():
+        r = _bench_preset(name, short)
+        out[name] = {k: r[k] for k in ("median", "p95", "recall", "wrong", "ratio")}
     return out
 
 
