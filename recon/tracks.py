@@ -150,17 +150,47 @@ def build_tracks(
     )
 
 
-def tracks_from_observations(observations: Observations, min_weight: float = 0.05) -> Tracks:
+# An observation's weight is the inverse variance its confidence implies. The confidence
+# is the probability that the corner lies within 0.5 px of the truth (detect.confidence);
+# for an error of sigma px per axis, normal and the same in u and v, that probability is
+# 1 - exp(-0.125 / sigma^2), so 1 / sigma^2 = -8 ln(1 - p). Weights are relative to a
+# corner at CONFIDENCE_CAP (about the surest the model gives: sigma 0.19 px), which the
+# confidences above it count as: the model tells corners apart no better there.
+CONFIDENCE_CAP = 0.999
+# The floor: a corner below even odds (confidence 0.5, sigma 0.42 px) counts as one at
+# even odds. On a blurred flight such corners are much of what is seen of some facets, and
+# the surer ones share the errors of the gaps the blur hides (detect.sharpness): floors
+# of 0.01, 0.05, 0.1 and 0.2 gave et150-hard's flight canting RMSE x / y of 1.02 / 1.24,
+# 0.93 / 1.12, 0.82 / 1.01 and 0.80 / 0.87 mrad (z 0.27, 0.26, 0.29, 0.32), and
+# et150-orbit's and -lawnmower's the same to 0.005 mrad up to 0.1, worse at 0.2 (y 0.069
+# against 0.065, 0.256 against 0.245).
+# Against the confidence itself as the weight (variances 1 / p, floored at 0.05): canting
+# RMSE x / y / z on et150-orbit's flight 0.073 / 0.065 / 0.033 mrad against
+# 0.089 / 0.080 / 0.040, on -lawnmower's 0.16 / 0.24 / 0.065 against 0.17 / 0.28 / 0.076,
+# on -hard's 0.82 / 1.01 / 0.29 against 1.04 / 1.08 / 0.26. The confidence squared or to
+# the fourth power gained less on the first two and lost on et150-hard's y (1.35, 1.29).
+MIN_WEIGHT = 0.1
+
+
+def weight_from_confidence(confidence: np.ndarray, min_weight: float = MIN_WEIGHT) -> np.ndarray:
+    """Give each observation's weight (N,) in (0, 1] from its confidence (N,): the inverse
+    variance it implies, relative to a corner at ``CONFIDENCE_CAP``, floored at
+    ``min_weight``."""
+    p = np.clip(np.asarray(confidence, float), 0.0, CONFIDENCE_CAP)
+    return np.maximum(np.log1p(-p) / np.log1p(-CONFIDENCE_CAP), min_weight)
+
+
+def tracks_from_observations(observations: Observations, min_weight: float = MIN_WEIGHT) -> Tracks:
     """Give tracks of facet corners keyed by ``(row, col, corner)``.
 
     Parameters
     ----------
     observations : Observations
     min_weight : float
-        Confidence is the weight, floored at this (a detection kept is worth something).
+        The floor of the weights (:func:`weight_from_confidence`).
     """
     keys = np.stack([observations.row, observations.col, observations.corner], axis=1)
-    weight = np.maximum(np.clip(observations.confidence, 0.0, 1.0), min_weight)
+    weight = weight_from_confidence(observations.confidence, min_weight)
     return build_tracks(
         observations.image_names, observations.image_index, keys, observations.uv_px, weight
     )

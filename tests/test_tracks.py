@@ -1,0 +1,42 @@
+"""Observation weights from the detection confidence (recon.tracks)."""
+
+import numpy as np
+
+from recon.tracks import CONFIDENCE_CAP, weight_from_confidence
+
+
+def _within_half_px(sigma_px: np.ndarray) -> np.ndarray:
+    """The share of 2D normal errors of ``sigma_px`` per axis within 0.5 px (Rayleigh)."""
+    return 1.0 - np.exp(-0.125 / np.square(sigma_px))
+
+
+def test_weights_are_the_inverse_variance_a_calibrated_confidence_implies():
+    # A corner whose confidence is the true share within 0.5 px of its error's
+    # distribution weighs as one over that error's variance, relative to the cap's.
+    sigma = np.array([0.2, 0.25, 0.3, 0.5, 0.8, 1.2])
+    weight = weight_from_confidence(_within_half_px(sigma), min_weight=1e-6)
+    sigma_cap = np.sqrt(-0.125 / np.log1p(-CONFIDENCE_CAP))
+    np.testing.assert_allclose(weight, (sigma_cap / sigma) ** 2, rtol=1e-12)
+    # Surer than the cap counts as the cap; the floor holds the weakest up.
+    assert weight_from_confidence(np.array([1.0, CONFIDENCE_CAP]))[0] == 1.0
+    np.testing.assert_array_equal(weight_from_confidence(np.array([0.0, 0.05]), 0.05), 0.05)
+    assert np.all(np.diff(weight_from_confidence(np.linspace(0.3, 0.999, 50), 0.0)) > 0)
+
+
+def test_weighted_by_them_corners_average_as_their_variances_allow():
+    # One point seen by 12 corners of errors 0.2 to 2 px, each with the confidence its
+    # error implies: their mean weighted so reaches the least error any weighting can
+    # (1 / sqrt(sum 1 / sigma^2)) within sampling, and beats the confidence as weight.
+    rng = np.random.default_rng(5)
+    sigma = np.geomspace(0.2, 2.0, 12)
+    best = 1.0 / np.sqrt(np.sum(1.0 / sigma**2))
+    errors = rng.normal(0.0, 1.0, (20000, 12, 2)) * sigma[None, :, None]
+    confidence = _within_half_px(sigma)
+
+    def rms(weight: np.ndarray) -> float:
+        mean = (errors * weight[None, :, None]).sum(axis=1) / weight.sum()
+        return float(np.sqrt(np.mean(mean**2)))
+
+    ours = rms(weight_from_confidence(confidence, min_weight=1e-6))
+    assert 0.97 * best < ours < 1.03 * best
+    assert rms(confidence) > 1.05 * best
