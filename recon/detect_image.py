@@ -98,12 +98,13 @@ class DetectConfig:
     columns: ColumnConfig = field(default_factory=ColumnConfig)
     # Corners below are not reported. Those from 0.05 to 0.2 are within 0.5 px one time in
     # ten on et150-hard's flight (91 corners, a pixel off at the median; 20 % below 0.2 on
-    # scripts/fit_confidence.py's held-out views), but the adjustment weights them by it,
-    # and on a blurred flight they are most of what is seen of some facets (the rim row):
-    # from 0.2 to 0.05, et150-hard's flight read canting at 0.75 / 0.68 of its size
-    # (x / y; 0.51 / 0.55 before), RMSE 1.04 / 1.08 mrad (1.09 / 1.73), and without its
-    # motion blur 0.85 / 0.78 (0.74 / 0.66); et150-orbit's and -lawnmower's flights have
-    # next to none of them, and read the same. No id came out wrong on any bench view.
+    # scripts/fit_confidence.py's held-out views), but the adjustment counts them as
+    # corners at even odds (recon.tracks' floor), and on a blurred flight they are most of
+    # what is seen of some facets (the rim row). From 0.05, 0.1 and 0.2, et150-hard's
+    # flight reads canting RMSE x / y 0.82 / 1.01, 1.06 / 1.17 and 1.03 / 1.78 mrad, and
+    # without its motion blur 0.50 / 1.02, 0.54 / 1.00 and 0.60 / 1.10; et150-orbit's and
+    # -lawnmower's flights have next to none of them. No id came out wrong on any bench
+    # view.
     min_confidence: float = 0.05
     max_agreement_px: float = 1.5  # farther from the PnP reprojection: reported missing
     # A start whose last pass finds fewer of its predicted corners than this tries the

@@ -7,9 +7,9 @@ design's, a facet's offset moves its edges in the picture by only part of what i
 and the whole survey reads canting short of its size. Measured canting against true
 canting over a flight's facets (the least-squares slope, about x and about y; recon.analysis.
 score's ``canting_gain``; scripts/bench_flight.py), by the flight's median gap over blur:
-et150-hard 1.4 (a 4 px motion streak, a 1.2 px lens blur) 0.75 and 0.68; et150-hard
-without the motion blur 1.7: 0.85 and 0.78; et150-hard without it and with half its lens
-blur 2.9: 0.92 and 0.87; et150-orbit 2.6: 1.00 and 1.00; et150-lawnmower 4.6: 0.99 and 1.01.
+et150-hard 1.4 (a 4 px motion streak, a 1.2 px lens blur) 0.72 and 0.72; et150-hard
+without the motion blur 1.7: 0.90 and 0.79; et150-hard without it and with half its lens
+blur 2.9: 0.91 and 0.86; et150-orbit 2.6: 0.99 and 0.99; et150-lawnmower 4.6: 0.98 and 1.00.
 (Before the detector reported its corners down to a confidence of 0.05, rather than 0.2,
 the first two were 0.51 and 0.55, 0.74 and 0.66: on a blurred flight those corners are
 most of what is seen of some facets.)
