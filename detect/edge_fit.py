@@ -52,8 +52,9 @@ class EdgeFitConfig:
     # as the square of how much wider (0: the same prior for every gap).
     width_prior_free_sigmas: float = 2.5
     sigma0_px: float = 1.0  # starting blur (1 sigma of a Gaussian)
-    # A profile whose step (px, and log blur) falls below this is left where it is.
-    converged_px: float = 1e-4
+    # A profile whose step falls below this (px for its edges, log blur for its blur) is
+    # left where it is.
+    converged_step: float = 1e-4
     max_move_px: float = 1.5  # a fit moving farther from its start is not trusted
     sigma_range_px: tuple[float, float] = (0.2, 4.0)  # fitted blur outside: not trusted
 
@@ -597,15 +598,16 @@ def fit_window_profiles(
         width_sd = config.width_prior_share * np.maximum(width0, 0.5)
     n_used = np.maximum(w.sum(axis=1), 1.0)
     step = 1e-3
-    # Each profile is iterated until its step falls below ``converged_px`` (the rest of
+    # Each profile is iterated until its step falls below ``converged_step`` (the rest of
     # its path is shorter still), then left: on the bench views half the gap fits and
     # most step fits settle in three iterations, and the fits cost 12 to 25 % less,
     # their edges within 2e-4 px of eight iterations'.
     active = np.arange(m)
     for _ in range(config.iterations):
         th = theta[active]
-        part = data if len(active) == m else data.rows(active)
-        r0, jac = _residuals(part, s[active], th, two, step)
+        whole = len(active) == m
+        part = data if whole else data.rows(active)
+        r0, jac = _residuals(part, s if whole else s[active], th, two, step)
         jtj, jtr = _normal_equations(jac, r0)
         if prior:
             # One more residual, (width - design) / sd in units of the data's RMS.
@@ -627,7 +629,7 @@ def fit_window_profiles(
         if two:
             th[:, 1] = np.maximum(th[:, 1], 0.1)
         theta[active] = th
-        active = active[np.abs(delta).max(axis=1) > config.converged_px]
+        active = active[np.abs(delta).max(axis=1) > config.converged_step]
         if not len(active):
             break
     sigma = np.exp(theta[:, -1])[:, None]

@@ -72,7 +72,9 @@ class BundleConfig(FromTable):
     # through reconstruct_block (gated triangulation first) and on the real ArUco scene
     # both give the same result. lsmr (scipy) stalls without the plain pass: kept there.
     robust_first: bool = True
-    f_scale_px: float = 2.0  # residual size where the robust loss bends, pixels
+    # residual size where the robust loss bends, pixels at unit weight (a corner of
+    # confidence 0.999, recon.tracks; one of 0.9 weighs 1/3, its raw pixels bend at 3.5)
+    f_scale_px: float = 2.0
     outlier_min_px: float = 1.5  # never reject an observation closer than this
     outlier_sigmas: float = 4.5  # reject beyond this many robust sigmas of the residuals
     outlier_rounds: int = 3  # reject-and-readjust rounds

@@ -95,7 +95,7 @@ class LMOptions:
     """Options of :func:`solve_lm` (tolerances as Ceres names them)."""
 
     loss: str = "linear"  # one of LOSSES, on each observation's residual norm
-    f_scale_px: float = 2.0  # where the robust loss bends, px
+    f_scale_px: float = 2.0  # where the robust loss bends, px at unit weight
     max_iterations: int = 100  # linearisations (accepted or rejected steps)
     function_tolerance: float = 1e-6  # stop when an accepted step changes cost by less
     parameter_tolerance: float = 1e-10  # stop when |dx| <= tol * (|x| + tol)

@@ -154,7 +154,7 @@ def build_tracks(
 # is the probability that the corner lies within 0.5 px of the truth (detect.confidence);
 # for an error of sigma px per axis, normal and the same in u and v, that probability is
 # 1 - exp(-0.125 / sigma^2), so 1 / sigma^2 = -8 ln(1 - p). Weights are relative to a
-# corner at CONFIDENCE_CAP (about the surest the model gives: sigma 0.19 px), which the
+# corner at CONFIDENCE_CAP (about the surest the model gives: sigma 0.13 px), which the
 # confidences above it count as: the model tells corners apart no better there.
 CONFIDENCE_CAP = 0.999
 # The floor: a corner below even odds (confidence 0.5, sigma 0.42 px) counts as one at
@@ -173,10 +173,22 @@ MIN_WEIGHT = 0.1
 
 
 def weight_from_confidence(confidence: np.ndarray, min_weight: float = MIN_WEIGHT) -> np.ndarray:
-    """Give each observation's weight (N,) in (0, 1] from its confidence (N,): the inverse
-    variance it implies, relative to a corner at ``CONFIDENCE_CAP``, floored at
-    ``min_weight``."""
-    p = np.clip(np.asarray(confidence, float), 0.0, CONFIDENCE_CAP)
+    """Give each observation's weight: the inverse variance its confidence implies,
+    relative to a corner at ``CONFIDENCE_CAP``, floored at ``min_weight``.
+
+    Parameters
+    ----------
+    confidence : (N,) ndarray
+        Detection confidences in [0, 1] (NaN counts as 0).
+    min_weight : float
+        The floor, in (0, 1].
+
+    Returns
+    -------
+    (N,) ndarray
+        Weights in [min_weight, 1].
+    """
+    p = np.clip(np.nan_to_num(np.asarray(confidence, float), nan=0.0), 0.0, CONFIDENCE_CAP)
     return np.maximum(np.log1p(-p) / np.log1p(-CONFIDENCE_CAP), min_weight)
 
 

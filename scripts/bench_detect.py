@@ -26,7 +26,7 @@ needs a centre gain of 1 there, and any width gain.
 
 ``detect_short_stretch``: median, p95, recall, wrong ids and time ratio per preset with each
 corner read from the first stretch of its edges only (no long stretch): what the long
-stretch, most of the detection time, buys.
+stretch, a fifth to a half of the detection time, buys.
 
 ``detect_cross_check``: the Hough lattice's verdict on each view's measured pose
 (recon.cross_check: the same ids, the same grid by a convention it states, ids that
@@ -260,7 +260,7 @@ def run() -> dict:
 def _short_stretch() -> dict[str, dict]:
     """Give each preset's median, p95, recall and time ratio with the corners read from
     their edges' first stretch only (detect.corners' ``long_reach_px`` 0): what the long
-    stretch, most of the detector's time, buys."""
+    stretch, a fifth to a half of the detector's time, buys."""
     base = DetectConfig()
     short = replace(base, corners=replace(base.corners, long_reach_px=0.0))
     out = {}

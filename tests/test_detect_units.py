@@ -161,7 +161,7 @@ def test_moved_step_from_its_series_equals_erf():
 
 def test_profiles_left_once_converged_end_where_iterating_on_would_leave_them():
     # Narrow gaps under blur and noise (some settle in three steps, some need all eight):
-    # a profile left once its step falls below converged_px ends within 2e-4 px of where
+    # a profile left once its step falls below converged_step ends within 2e-4 px of where
     # all eight iterations take it (three leave some 0.4 px short); a looser threshold
     # ends farther.
     rng = np.random.default_rng(11)
@@ -175,9 +175,9 @@ def test_profiles_left_once_converged_end_where_iterating_on_would_leave_them():
     linear = 0.6 * (1 - step(edge)) + 0.1 * (step(edge) - step(edge + width))
     linear += 0.45 * step(edge + width) + rng.normal(0.0, 0.02, (300, len(s)))
     start = edge + rng.uniform(-0.7, 0.7, 300)
-    every = fit_edge_models(linear, s, start, start + 2.5, None, EdgeFitConfig(converged_px=0.0))
+    every = fit_edge_models(linear, s, start, start + 2.5, None, EdgeFitConfig(converged_step=0.0))
     left = fit_edge_models(linear, s, start, start + 2.5, None, EdgeFitConfig())
-    loose = fit_edge_models(linear, s, start, start + 2.5, None, EdgeFitConfig(converged_px=0.05))
+    loose = fit_edge_models(linear, s, start, start + 2.5, None, EdgeFitConfig(converged_step=0.05))
     assert np.array_equal(every.ok, left.ok)
     both = every.ok & left.ok
     assert np.abs(left.edge_px - every.edge_px)[both].max() < 2e-4

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from recon.tracks import CONFIDENCE_CAP, weight_from_confidence
+from recon.tracks import CONFIDENCE_CAP, MIN_WEIGHT, weight_from_confidence
 
 
 def _within_half_px(sigma_px: np.ndarray) -> np.ndarray:
@@ -21,6 +21,9 @@ def test_weights_are_the_inverse_variance_a_calibrated_confidence_implies():
     assert weight_from_confidence(np.array([1.0, CONFIDENCE_CAP]))[0] == 1.0
     np.testing.assert_array_equal(weight_from_confidence(np.array([0.0, 0.05]), 0.05), 0.05)
     assert np.all(np.diff(weight_from_confidence(np.linspace(0.3, 0.999, 50), 0.0)) > 0)
+    # The default floor is a corner at even odds; a confidence not known counts as none.
+    assert abs(weight_from_confidence(np.array([0.5]), 0.0)[0] - MIN_WEIGHT) < 0.001
+    assert weight_from_confidence(np.array([np.nan]))[0] == MIN_WEIGHT
 
 
 def test_weighted_by_them_corners_average_as_their_variances_allow():
