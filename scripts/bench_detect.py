@@ -258,7 +258,7 @@ def run() -> dict:
 
 
 def _short_stretch() -> dict[str, dict]:
-    """Give each preset's median, p95, recall and time ratio with the corners read from
+    """Give each preset's median, p95, recall, wrong ids and time ratio with the corners read from
     their edges' first stretch only (detect.corners' ``long_reach_px`` 0): what the long
     stretch, a fifth to a half of the detector's time, buys."""
     base = DetectConfig()
