@@ -48,17 +48,25 @@ from recon.robust_pnp import robust_pnp
 from recon.transforms import Rigid3, look_at
 
 
-def _gap_profiles(
-    edge: np.ndarray, width: float, sigma: float, s: np.ndarray, gamma: float
+def _linear_gap_profiles(
+    edge: np.ndarray, width: float | np.ndarray, sigma: float, s: np.ndarray
 ) -> np.ndarray:
-    """Encoded profiles across a blurred gap: facet 0.6, gap 0.1, next facet 0.45."""
+    """Linear profiles (M, S) across a blurred gap at ``edge`` (M,) of ``width`` (a scalar
+    or (M,)): facet 0.6, gap 0.1, next facet 0.45."""
 
     def step(at: np.ndarray) -> np.ndarray:
         return 0.5 * (1 + erf((s[None, :] - at[:, None]) / (np.sqrt(2) * sigma)))
 
     linear = 0.6 * (1 - step(edge)) + 0.1 * (step(edge) - step(edge + width))
     linear += 0.45 * step(edge + width)
-    return np.round(255 * linear ** (1 / gamma)) / 255
+    return linear
+
+
+def _gap_profiles(
+    edge: np.ndarray, width: float, sigma: float, s: np.ndarray, gamma: float
+) -> np.ndarray:
+    """Encoded profiles across a blurred gap (:func:`_linear_gap_profiles`)."""
+    return np.round(255 * _linear_gap_profiles(edge, width, sigma, s) ** (1 / gamma)) / 255
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.02])
@@ -117,12 +125,7 @@ def test_width_prior_holds_a_gap_narrower_than_the_blur():
     edge = rng.uniform(-1.0, 1.0, 200)
     width = 2.0 + rng.normal(0.0, 0.3, 200)  # true gaps about the design's 2 px
     s = np.arange(-10, 14, 0.5)
-
-    def step(at: np.ndarray) -> np.ndarray:
-        return 0.5 * (1 + erf((s[None, :] - at[:, None]) / (np.sqrt(2) * 1.6)))
-
-    linear = 0.6 * (1 - step(edge)) + 0.1 * (step(edge) - step(edge + width))
-    linear += 0.45 * step(edge + width) + rng.normal(0.0, 0.01, (200, len(s)))
+    linear = _linear_gap_profiles(edge, width, 1.6, s) + rng.normal(0.0, 0.01, (200, len(s)))
     start = edge + rng.uniform(-0.5, 0.5, 200)
     fit = fit_edge_models(linear, s, start, start + 2.0, None, EdgeFitConfig())
     err = np.abs(fit.edge_px - edge)
@@ -168,12 +171,7 @@ def test_profiles_left_once_converged_end_where_iterating_on_would_leave_them():
     edge = rng.uniform(-1.0, 1.0, 300)
     width = 2.5 + rng.normal(0.0, 0.4, 300)
     s = np.arange(-10, 14, 0.5)
-
-    def step(at: np.ndarray) -> np.ndarray:
-        return 0.5 * (1 + erf((s[None, :] - at[:, None]) / (np.sqrt(2) * 1.2)))
-
-    linear = 0.6 * (1 - step(edge)) + 0.1 * (step(edge) - step(edge + width))
-    linear += 0.45 * step(edge + width) + rng.normal(0.0, 0.02, (300, len(s)))
+    linear = _linear_gap_profiles(edge, width, 1.2, s) + rng.normal(0.0, 0.02, (300, len(s)))
     start = edge + rng.uniform(-0.7, 0.7, 300)
     every = fit_edge_models(linear, s, start, start + 2.5, None, EdgeFitConfig(converged_step=0.0))
     left = fit_edge_models(linear, s, start, start + 2.5, None, EdgeFitConfig())
