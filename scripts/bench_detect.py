@@ -84,7 +84,11 @@ def cached_view(scene, preset: str, index: int, root: Path = ROOT) -> Path:
     return path
 
 
-def _bench_preset(name: str, detect_config: DetectConfig | None = None) -> dict:
+def _bench_preset(
+    name: str, detect_config: DetectConfig | None = None, cross_checked: bool = True
+) -> dict:
+    """Give one preset's figures with ``detect_config``; the Hough cross-check of each
+    view's pose too when ``cross_checked`` (a decode and a lattice search more per view)."""
     detect_config = detect_config or DetectConfig()
     config, folder = load_scene(name)
     scene = build_scene(config, folder)
@@ -114,7 +118,7 @@ def _bench_preset(name: str, detect_config: DetectConfig | None = None) -> dict:
             view_blur.append(result.sharpness.blur_px)
         if result.skipped:
             skipped.append(f"{path.name}: {result.skipped}")
-        else:
+        elif cross_checked:
             # As detect_image runs it with cross_check on: on the corners the final pose
             # predicts in view (the decode is not counted: detection has done it).
             grey = read_grey(path)
@@ -265,7 +269,7 @@ def _short_stretch() -> dict[str, dict]:
     short = replace(base, corners=replace(base.corners, long_reach_px=0.0))
     out = {}
     for name in preset_names():
-        r = _bench_preset(name, short)
+        r = _bench_preset(name, short, cross_checked=False)
         out[name] = {k: r[k] for k in ("median", "p95", "recall", "wrong", "ratio")}
     return out
 
