@@ -10,6 +10,9 @@ from pathlib import Path
 import numpy as np
 
 COLUMNS = ("image", "row", "col", "corner", "u", "v", "confidence")
+# Beyond DESIGN.md's columns: how each corner was found, and its standard error (px, per
+# axis; empty where none was estimated: truth, hand clicks, older files).
+EXTRA_COLUMNS = ("method", "sigma_px")
 
 
 @dataclass(frozen=True)
@@ -29,6 +32,10 @@ class Observations:
         In [0, 1].
     method : (N,) str ndarray
         How the corner was found (``"truth"``, ``"predicted"``, ``"hough"``, ``"manual"``...).
+    sigma_px : (N,) float ndarray
+        The corner's standard error (px, per axis) for the adjustment's weights
+        (detect.precision); NaN where none was estimated (the weight then comes from the
+        confidence, recon.tracks). All NaN when not given.
     """
 
     image_names: tuple[str, ...]
@@ -39,6 +46,7 @@ class Observations:
     uv_px: np.ndarray
     confidence: np.ndarray
     method: np.ndarray
+    sigma_px: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(np.asarray(self.image_index))
@@ -47,8 +55,10 @@ class Observations:
         object.__setattr__(self, "uv_px", np.asarray(self.uv_px, float).reshape(n, 2))
         object.__setattr__(self, "confidence", np.asarray(self.confidence, float).reshape(n))
         object.__setattr__(self, "method", np.asarray(self.method, dtype=str).reshape(n))
+        sigma = np.full(n, np.nan) if self.sigma_px is None else self.sigma_px
+        object.__setattr__(self, "sigma_px", np.asarray(sigma, float).reshape(-1))
         object.__setattr__(self, "image_names", tuple(self.image_names))
-        for name in ("row", "col", "corner", "confidence"):
+        for name in ("row", "col", "corner", "confidence", "sigma_px"):
             if len(getattr(self, name)) != n:
                 raise ValueError(
                     f"Observations: {name} has {len(getattr(self, name))} entries, not {n}"
@@ -74,6 +84,7 @@ class Observations:
             self.uv_px[mask],
             self.confidence[mask],
             self.method[mask],
+            self.sigma_px[mask],
         )
 
     @staticmethod
@@ -100,13 +111,14 @@ class Observations:
             np.concatenate([p.uv_px for p in parts]),
             np.concatenate([p.confidence for p in parts]),
             np.concatenate([p.method for p in parts]),
+            np.concatenate([p.sigma_px for p in parts]),
         )
 
     def to_csv(self) -> str:
-        """Give observations.csv text (DESIGN.md columns plus ``method``)."""
+        """Give observations.csv text (DESIGN.md columns plus ``EXTRA_COLUMNS``)."""
         out = io.StringIO()
         writer = csv.writer(out, lineterminator="\n")
-        writer.writerow((*COLUMNS, "method"))
+        writer.writerow((*COLUMNS, *EXTRA_COLUMNS))
         for i in range(len(self)):
             writer.writerow(
                 (
@@ -118,9 +130,16 @@ class Observations:
                     f"{self.uv_px[i, 1]:.4f}",
                     f"{self.confidence[i]:.4f}",
                     self.method[i],
+                    _sigma_text(self.sigma_px[i]),
                 )
             )
         return out.getvalue()
+
+
+def _sigma_text(sigma_px: float) -> str:
+    """Give a standard error as written: 5 significant digits (0.13 px and 0.013 px both
+    kept to 1e-4 of themselves), empty where unknown or infinite."""
+    return f"{sigma_px:.5g}" if np.isfinite(sigma_px) else ""
 
 
 class ObservationsFormatError(ValueError):
@@ -168,12 +187,15 @@ def observations_from_csv_text(
                     float(rec["v"]),
                     float(rec.get("confidence") or 1.0),
                     rec.get("method") or ("manual" if not need_confidence else ""),
+                    float(rec.get("sigma_px") or "nan"),
                 )
             )
         except (TypeError, ValueError) as exc:
             raise ObservationsFormatError(f"{path}: line {line}: {exc}") from None
         if not 0 <= rows[-1][3] <= 3:
             raise ObservationsFormatError(f"{path}: line {line}: corner must be 0..3")
+        if rows[-1][8] <= 0:
+            raise ObservationsFormatError(f"{path}: line {line}: sigma_px must be positive")
     if not rows:
         return Observations.empty(tuple(names))
     cols = list(zip(*rows, strict=True))
@@ -186,4 +208,5 @@ def observations_from_csv_text(
         np.stack([cols[4], cols[5]], axis=1),
         np.array(cols[6]),
         np.array(cols[7], dtype=str),
+        np.array(cols[8], float),
     )

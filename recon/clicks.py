@@ -62,7 +62,7 @@ def _of_image(obs: Observations, j: int) -> Observations:
     m = obs.image_index == j
     return Observations(
         (obs.image_names[j],), np.zeros(int(m.sum()), np.int64), obs.row[m], obs.col[m],
-        obs.corner[m], obs.uv_px[m], obs.confidence[m], obs.method[m],
+        obs.corner[m], obs.uv_px[m], obs.confidence[m], obs.method[m], obs.sigma_px[m],
     )  # fmt: skip
 
 

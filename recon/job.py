@@ -32,7 +32,8 @@ from recon.transforms import Rigid3
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 3  # bump when the cache's format changes (2: alternatives, 3: sharpness)
+CACHE_VERSION = 4  # bump when the cache's format changes (2: alternatives, 3: sharpness,
+# 4: sigma_px)
 # The recon modules of the detector (besides detect/): their code is part of the cache key.
 _DETECTOR_MODULES = (
     "camera", "chamfer_fit", "checks", "clicks", "coarse_pose", "column_check", "cross_check",

@@ -150,13 +150,16 @@ def build_tracks(
     )
 
 
-# An observation's weight is the inverse variance its confidence implies. The confidence
-# is the probability that the corner lies within 0.5 px of the truth (detect.confidence);
-# for an error of sigma px per axis, normal and the same in u and v, that probability is
-# 1 - exp(-0.125 / sigma^2), so 1 / sigma^2 = -8 ln(1 - p). Weights are relative to a
-# corner at CONFIDENCE_CAP (about the surest the model gives: sigma 0.13 px), which the
-# confidences above it count as: the model tells corners apart no better there.
+# An observation's weight is its inverse variance: from the standard error the detector
+# gives it (observations.csv's sigma_px, detect.precision), or where there is none (truth,
+# hand clicks, older files) from its confidence. The confidence is the probability that
+# the corner lies within 0.5 px of the truth (detect.confidence); for an error of sigma px
+# per axis, normal and the same in u and v, that probability is 1 - exp(-0.125 / sigma^2),
+# so 1 / sigma^2 = -8 ln(1 - p). Weights are relative to a corner at CONFIDENCE_CAP, sigma
+# SIGMA_CAP_PX (0.13 px, about the surest the detector's models give), which surer ones
+# count as: the models tell corners apart no better there.
 CONFIDENCE_CAP = 0.999
+SIGMA_CAP_PX = float(np.sqrt(-0.125 / np.log1p(-CONFIDENCE_CAP)))
 # The floor: a corner below even odds (confidence 0.5, sigma 0.42 px) counts as one at
 # even odds. On a blurred flight such corners are much of what is seen of some facets, and
 # the surer ones share the errors of the gaps the blur hides (detect.sharpness): floors
@@ -192,6 +195,37 @@ def weight_from_confidence(confidence: np.ndarray, min_weight: float = MIN_WEIGH
     return np.maximum(np.log1p(-p) / np.log1p(-CONFIDENCE_CAP), min_weight)
 
 
+def weight_from_sigma(sigma_px: np.ndarray, min_weight: float = MIN_WEIGHT) -> np.ndarray:
+    """Give each observation's weight from its standard error: its inverse variance
+    relative to a corner at ``SIGMA_CAP_PX``, floored at ``min_weight`` (as
+    :func:`weight_from_confidence` gives it for the confidence that error implies).
+
+    Parameters
+    ----------
+    sigma_px : (N,) ndarray
+        Standard errors (px, per axis), positive; NaN or inf count as no evidence (the
+        floor).
+
+    Returns
+    -------
+    (N,) ndarray
+        Weights in [min_weight, 1].
+    """
+    sigma = np.nan_to_num(np.asarray(sigma_px, float), nan=np.inf)
+    return np.maximum((SIGMA_CAP_PX / np.maximum(sigma, SIGMA_CAP_PX)) ** 2, min_weight)
+
+
+def observation_weights(observations: Observations, min_weight: float = MIN_WEIGHT) -> np.ndarray:
+    """Give each observation's weight (N,): from its ``sigma_px`` where it has one, from its
+    confidence where not."""
+    sigma = observations.sigma_px
+    return np.where(
+        np.isfinite(sigma),
+        weight_from_sigma(sigma, min_weight),
+        weight_from_confidence(observations.confidence, min_weight),
+    )
+
+
 def tracks_from_observations(observations: Observations, min_weight: float = MIN_WEIGHT) -> Tracks:
     """Give tracks of facet corners keyed by ``(row, col, corner)``.
 
@@ -199,10 +233,10 @@ def tracks_from_observations(observations: Observations, min_weight: float = MIN
     ----------
     observations : Observations
     min_weight : float
-        The floor of the weights (:func:`weight_from_confidence`).
+        The floor of the weights (:func:`observation_weights`).
     """
     keys = np.stack([observations.row, observations.col, observations.corner], axis=1)
-    weight = weight_from_confidence(observations.confidence, min_weight)
+    weight = observation_weights(observations, min_weight)
     return build_tracks(
         observations.image_names, observations.image_index, keys, observations.uv_px, weight
     )

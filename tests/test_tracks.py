@@ -1,8 +1,16 @@
-"""Observation weights from the detection confidence (recon.tracks)."""
+"""Observation weights from the detector's standard errors or confidence (recon.tracks)."""
 
 import numpy as np
 
-from recon.tracks import CONFIDENCE_CAP, MIN_WEIGHT, weight_from_confidence
+from detect.observations import Observations
+from recon.tracks import (
+    CONFIDENCE_CAP,
+    MIN_WEIGHT,
+    SIGMA_CAP_PX,
+    observation_weights,
+    weight_from_confidence,
+    weight_from_sigma,
+)
 
 
 def _within_half_px(sigma_px: np.ndarray) -> np.ndarray:
@@ -43,3 +51,31 @@ def test_weighted_by_them_corners_average_as_their_variances_allow():
     ours = rms(weight_from_confidence(confidence, min_weight=1e-6))
     assert 0.97 * best < ours < 1.03 * best
     assert rms(confidence) > 1.05 * best
+
+
+def test_a_standard_error_weighs_as_the_confidence_it_implies():
+    sigma = np.array([0.05, SIGMA_CAP_PX, 0.2, 0.3, 0.42, 0.8, 2.0])
+    np.testing.assert_allclose(
+        weight_from_sigma(sigma), weight_from_confidence(_within_half_px(sigma)), rtol=1e-9
+    )
+    # The cap: 0.13 px, a corner at confidence 0.999; surer ones count as it.
+    assert abs(SIGMA_CAP_PX - 0.1345) < 1e-4
+    np.testing.assert_array_equal(weight_from_sigma(np.array([0.01, SIGMA_CAP_PX])), 1.0)
+    # Twice the cap's error, a quarter of its weight; unknown or infinite: the floor.
+    assert weight_from_sigma(np.array([2 * SIGMA_CAP_PX]), 0.0)[0] == 0.25
+    np.testing.assert_array_equal(weight_from_sigma(np.array([np.nan, np.inf])), MIN_WEIGHT)
+
+
+def test_observations_weigh_by_their_sigma_where_they_have_one():
+    n = 4
+    sigma = np.array([0.2, np.nan, 0.4, np.nan])
+    confidence = np.array([0.5, 0.9, 0.99, 0.3])
+    obs = Observations(
+        ("a",), np.zeros(n), np.zeros(n), np.arange(n), np.zeros(n), np.zeros((n, 2)),
+        confidence, np.full(n, "predicted"), sigma,
+    )  # fmt: skip
+    weight = observation_weights(obs)
+    np.testing.assert_allclose(weight[[0, 2]], weight_from_sigma(sigma[[0, 2]]))
+    np.testing.assert_allclose(weight[[1, 3]], weight_from_confidence(confidence[[1, 3]]))
+    # The confidence does not count where there is a sigma.
+    assert weight[0] != weight_from_confidence(confidence[:1])[0]
