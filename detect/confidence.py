@@ -2,37 +2,32 @@
 
 A logistic model of the corner's evidence, fitted on rendered scenes with truth, so that
 one threshold means the same thing everywhere (0.5: corners more likely within 0.5 px
-than not). The evidence, in order of how well it separates good corners from bad ones
-(area under the ROC curve on the fit data):
+than not), on a clear day and a blurred one alike. The evidence:
 
 - agreement: distance between the measured corner and the pose's reprojection of it,
-  i.e. between the two ways of finding it, measurement and prediction (0.90);
-- sigma: the corner's standard error from the two edge fits (0.85);
-- edge fit: RMS residual of the two facet-edge line fits (texture, partial occlusion) (0.80);
-- contrast: depth of the gap line or height of the step in image-noise units (shadow).
+  i.e. between the two ways of finding it, measurement and prediction (the smaller of
+  the pose's and the facet's, :func:`facet_agreement_px`);
+- edge fit: RMS residual of the two facet-edge line fits (texture, partial occlusion);
+- contrast: depth of the gap line or height of the step in image-noise units (shadow);
+- gap over blur: the corner's narrowest gap over its blur (detect.sharpness.gap_to_blur).
+  A gap narrower than the blur is read with the design's width, and a facet moved or
+  canted by a millimetre moves its edge by half its gap's change of width towards where
+  the design and the pose put it: agreement cannot see that error, this can.
 
-Fit data (bench views): small-fast views 0, 2, 3, et150-orbit 0, 5, 10,
-et150-lawnmower 3; 482 found, visible corners, 17 % beyond 0.5 px. In-sample, corners
-given p in [0.9, 1] were within 0.5 px 96 % of the time, p in [0.4, 0.8): 68 %,
-p < 0.2: 5 %.
+The corner's standard error from the edge fits (sigma) is part of the evidence, but its
+weight here is 0: it follows the residual (correlation 0.82 on the bench corners), and fitted
+with it, its sign flips (a larger sigma, more confidence). It serves the adjustment's
+weights instead (detect.precision).
 
-Checked held out (scripts/fit_confidence.py; the odd-numbered bench views of all four
-presets, et150-hard included; agreement as the detector now gives it, the smaller of the
-pose's and the facet's, facet_agreement_px: 656 corners, 21 % beyond 0.5 px): p in
-[0.9, 1]: 97 % within 0.5 px (451 corners), [0.8, 0.9): 78 %, [0.5, 0.8): 60 %,
-[0.2, 0.5): 34 %, below 0.2: 15 %. A refit on the even-numbered views calibrated no
-better held out, so the weights stand. Again with each corner read from the longer of two
-stretches of its edges (detect.corners ``long_reach_px``; 678 corners, 11 % beyond 0.5 px):
-[0.9, 1]: 98 % (558 corners), [0.8, 0.9): 73 %, [0.5, 0.8): 58 %, [0.2, 0.5): 29 %, below
-0.2: 20 %.
-
-On et150-hard alone (its four detected bench views, 417 corners) the model is sure too
-soon: [0.9, 1]: 70 % within 0.5 px (114 corners; 73 % of 88 before the longer stretch),
-[0.5, 0.8): 45 %. There most gaps are narrower than the blur (motion blur 4 px), their
-edges are read with the design's gap width, and a facet moved or canted by a millimetre
-moves its edge by half its gap's change of width (0.2 px median), towards where the design
-and the pose put it: agreement cannot see that error, and no evidence here does (a larger
-sigma for such corners dropped corners of every error alike).
+Fitted by scripts/fit_confidence.py on the even-numbered bench views of the four presets
+(814 found, visible corners, 13 % beyond 0.5 px) and checked on the odd-numbered ones
+(held out: 735 corners, 11 % beyond). Held out, the log loss is 0.180, against 0.217
+under the model it replaced (no gap over blur, a sigma weight: detect.precision's now).
+Corners given p in [0.9, 1] were within 0.5 px 99 % of the time (561 corners), [0.8, 0.9)
+80 % (60), [0.5, 0.8) 52 % (61), [0.2, 0.5) 36 % (28), below 0.2 16 % (25). On et150-hard
+alone, where most gaps are narrower than the blur: [0.9, 1] 93 % (15 corners), [0.8, 0.9)
+72 % (36), [0.5, 0.8) 54 % (52), where the model it replaced gave 76 % (50), 55 % (29) and
+53 % (36): it was sure too soon there.
 """
 
 from __future__ import annotations
@@ -41,26 +36,40 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# The gap over blur taken part (clipped): from gaps that show as nothing but a faint line
+# to gaps seen apart at any blur the bench has.
+GAP_TO_BLUR_RANGE = (0.25, 5.0)
+
 
 @dataclass(frozen=True)
 class ConfidenceConfig:
     """Logistic weights of the evidence (fitted; see the module docstring)."""
 
-    bias: float = 5.11
-    per_agreement_px: float = -5.025
-    per_residual_px: float = -3.364
-    per_sigma_px: float = -1.449  # sigma is clipped at 3 px first
-    per_log_contrast: float = 0.29  # natural log of contrast in noise units (>= 1)
+    bias: float = 1.95
+    per_agreement_px: float = -3.631
+    per_residual_px: float = -3.642
+    per_sigma_px: float = 0.0  # sigma is clipped at max_sigma_px first
+    per_log_contrast: float = 0.774  # natural log of contrast in noise units (>= 1)
+    per_log_gap_to_blur: float = 0.778  # natural log, clipped to GAP_TO_BLUR_RANGE
     max_sigma_px: float = 3.0
 
 
 def evidence(
     agreement_px: np.ndarray, residual_px: np.ndarray, contrast_sigma: np.ndarray,
-    sigma_px: np.ndarray, max_sigma_px: float = 3.0,
+    sigma_px: np.ndarray, gap_to_blur: np.ndarray, max_sigma_px: float = 3.0,
 ) -> np.ndarray:  # fmt: skip
-    """Give the logistic model's inputs, shape (N, 5): 1, agreement, residual, sigma
-    clipped at ``max_sigma_px``, and the natural log of contrast (at least 1)."""
+    """Give the models' inputs, shape (N, 6): 1, agreement, residual, sigma clipped at
+    ``max_sigma_px``, the natural log of contrast (at least 1) and that of gap over blur.
+
+    A corner's gap over blur is NaN beside no gap (the rim) or where no edge model was
+    fitted; it is then the median of the others given, or where none is finite, the top
+    of ``GAP_TO_BLUR_RANGE``. So pass one image's corners at a time.
+    """
     sigma = np.minimum(np.nan_to_num(np.asarray(sigma_px, float), nan=np.inf), max_sigma_px)
+    ratio = np.asarray(gap_to_blur, float).reshape(-1)
+    known = np.isfinite(ratio)
+    fill = float(np.median(ratio[known])) if known.any() else GAP_TO_BLUR_RANGE[1]
+    ratio = np.clip(np.where(known, ratio, fill), *GAP_TO_BLUR_RANGE)
     return np.stack(
         [
             np.ones_like(sigma),
@@ -68,17 +77,30 @@ def evidence(
             np.asarray(residual_px, float),
             sigma,
             np.log(np.maximum(np.asarray(contrast_sigma, float), 1.0)),
+            np.log(ratio),
         ],
         axis=1,
     )
 
 
-def weights(config: ConfidenceConfig) -> np.ndarray:
-    """Give the model's weights (5,) in the order of :func:`evidence`."""
-    return np.array(
-        [config.bias, config.per_agreement_px, config.per_residual_px, config.per_sigma_px,
-         config.per_log_contrast]
-    )  # fmt: skip
+# The weight fields of a model of the evidence, in the order of :func:`evidence`.
+WEIGHT_FIELDS = (
+    "bias", "per_agreement_px", "per_residual_px", "per_sigma_px", "per_log_contrast",
+    "per_log_gap_to_blur",
+)  # fmt: skip
+
+
+def weights(config) -> np.ndarray:
+    """Give a model's weights (6,) in the order of :func:`evidence`; ``config`` is a
+    ConfidenceConfig or a detect.precision.PrecisionConfig."""
+    return np.array([getattr(config, name) for name in WEIGHT_FIELDS], float)
+
+
+def linear_score(x: np.ndarray, config) -> np.ndarray:
+    """Give the model's linear score of the evidence ``x`` (N, 6), NaN as -50, clipped to
+    [-50, 50]."""
+    z = x @ weights(config)
+    return np.clip(np.nan_to_num(z, nan=-50.0), -50.0, 50.0)
 
 
 def corner_confidence(
@@ -86,6 +108,7 @@ def corner_confidence(
     residual_px: np.ndarray,
     contrast_sigma: np.ndarray,
     sigma_px: np.ndarray,
+    gap_to_blur: np.ndarray,
     found: np.ndarray,
     config: ConfidenceConfig = ConfidenceConfig(),
 ) -> np.ndarray:
@@ -93,14 +116,15 @@ def corner_confidence(
 
     Parameters
     ----------
-    agreement_px, residual_px, contrast_sigma, sigma_px : (N,) ndarray
-        The evidence (see the module docstring); sigma may be inf for unfound corners.
+    agreement_px, residual_px, contrast_sigma, sigma_px, gap_to_blur : (N,) ndarray
+        The evidence (see the module docstring and :func:`evidence`); sigma may be inf
+        for unfound corners.
     found : (N,) bool ndarray
         Unfound corners get 0.
     """
-    x = evidence(agreement_px, residual_px, contrast_sigma, sigma_px, config.max_sigma_px)
-    z = x @ weights(config)
-    p = 1.0 / (1.0 + np.exp(-np.clip(np.nan_to_num(z, nan=-50.0), -50.0, 50.0)))
+    x = evidence(agreement_px, residual_px, contrast_sigma, sigma_px, gap_to_blur,
+                 config.max_sigma_px)  # fmt: skip
+    p = 1.0 / (1.0 + np.exp(-linear_score(x, config)))
     return np.where(np.asarray(found), p, 0.0)
 
 

@@ -72,8 +72,8 @@ class BundleConfig(FromTable):
     # through reconstruct_block (gated triangulation first) and on the real ArUco scene
     # both give the same result. lsmr (scipy) stalls without the plain pass: kept there.
     robust_first: bool = True
-    # residual size where the robust loss bends, pixels at unit weight (a corner of
-    # confidence 0.999, recon.tracks; one of 0.9 weighs 1/3, its raw pixels bend at 3.5)
+    # residual size where the robust loss bends, pixels at unit weight (a corner of sigma
+    # 0.13 px, recon.tracks; one of 0.23 px weighs 1/3, its raw pixels bend at 3.5)
     f_scale_px: float = 2.0
     outlier_min_px: float = 1.5  # never reject an observation closer than this
     outlier_sigmas: float = 4.5  # reject beyond this many robust sigmas of the residuals

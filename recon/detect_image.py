@@ -41,6 +41,7 @@ from detect.confidence import (
 )
 from detect.corners import CornerConfig, CornerMeasurements, refine_corners
 from detect.observations import Observations
+from detect.precision import PrecisionConfig, corner_sigma_px
 from detect.preprocess import GreyImage, grey_from_array, noise_sigma, read_grey
 from detect.quadrants import ContourConfig
 from detect.settings import settings_from_dict
@@ -74,6 +75,7 @@ class DetectConfig:
     coarse: CoarseConfig = field(default_factory=CoarseConfig)
     corners: CornerConfig = field(default_factory=CornerConfig)
     confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
+    precision: PrecisionConfig = field(default_factory=PrecisionConfig)
     search_px: tuple[float, ...] = (8.0, 2.5)  # window of each measuring pass
     # A pass before the last is read again at its window while its refit moves the corners
     # by more than this share of the window (median over those it predicted), at most
@@ -96,17 +98,26 @@ class DetectConfig:
     # the coarse search's reach and the column test's tie-break both take it from here.
     prior_sigma_m: float = 3.0
     columns: ColumnConfig = field(default_factory=ColumnConfig)
-    # Corners below are not reported. Those from 0.05 to 0.2 are within 0.5 px one time in
-    # ten on et150-hard's flight (91 corners, a pixel off at the median; 20 % below 0.2 on
-    # scripts/fit_confidence.py's held-out views), but the adjustment counts them as
-    # corners at even odds (recon.tracks' floor), and on a blurred flight they are most of
-    # what is seen of some facets (the rim row). From 0.05, 0.1 and 0.2, et150-hard's
-    # flight reads canting RMSE x / y 0.82 / 1.01, 1.06 / 1.17 and 1.03 / 1.78 mrad, and
-    # without its motion blur 0.50 / 1.02, 0.54 / 1.00 and 0.60 / 1.10; et150-orbit's and
-    # -lawnmower's flights have next to none of them. No id came out wrong on any bench
-    # view.
-    min_confidence: float = 0.05
+    # Corners below are not reported, nor those whose standard error is above
+    # max_sigma_px. On et150-hard's flight, the corners given 0.05 to 0.2 are within 0.5 px
+    # one time in five (126 corners, 0.8 px off at the median) and those from 0.03 to 0.05
+    # never (10 corners, 1.1 px), but they weigh in the adjustment by their own standard
+    # error (detect.precision, floored in recon.tracks), and on a blurred flight they are
+    # most of what is seen of some facets (the rim row). From 0.03 (0.02 the same), 0.05
+    # and 0.1, the flight reads canting RMSE x / y / z 0.81 / 1.03 / 0.30,
+    # 0.83 / 1.06 / 0.28 and 1.00 / 1.29 / 0.34 mrad (12 views at 0.1, 13 else), and
+    # carries 0.71 / 0.70, 0.63 / 0.69 and 0.70 / 0.66 of the canting
+    # (under the confidence it had before gap over blur, from 0.05: 0.82 / 1.01 / 0.29,
+    # 0.72 / 0.72). et150-orbit's and -lawnmower's flights have next to none of them. No id
+    # came out wrong on any bench view.
+    min_confidence: float = 0.03
     max_agreement_px: float = 1.5  # farther from the PnP reprojection: reported missing
+    # Nor is a corner whose standard error (detect.precision) is larger than this (px):
+    # one likely to be pixels off, whatever its confidence. (1.5 px is a confidence of
+    # 0.05 under the model the confidence had before gap over blur; without this bound,
+    # a corner hidden by a support arm and read from the arm's edge was reported 1.25 px
+    # off at 0.10, tests/test_detect_bands.py.)
+    max_sigma_px: float = 1.5
     # A start whose last pass finds fewer of its predicted corners than this tries the
     # next column's too (the one finding the largest share is kept).
     start_found_share: float = 0.5
@@ -151,7 +162,9 @@ class DetectConfig:
                 raise ValueError(f"detection config: {name} must be in [0, 1]")
         if out.prior_sigma_m <= 0:
             raise ValueError("detection config: prior_sigma_m must be positive")
-        for name in ("cross_check_px", "contour_max_median_px", "max_agreement_px"):
+        for name in (
+            "cross_check_px", "contour_max_median_px", "max_agreement_px", "max_sigma_px",
+        ):  # fmt: skip
             if getattr(out, name) <= 0:
                 raise ValueError(f"detection config: {name} must be positive")
         non_negative = {
@@ -697,19 +710,20 @@ def _finish(
     # Either is evidence of a well-read corner: the pose's (its facet as designed) or its
     # own facet's (canted or moved); a misread corner disagrees with both.
     agreement = np.minimum(agreement, local)
-    conf = corner_confidence(
-        agreement, meas.residual_px, meas.contrast_sigma, meas.sigma_px, meas.found,
-        config.confidence,
-    )  # fmt: skip
+    ratio = np.where(meas.found, gap_to_blur(pred.query.gap_px, meas.blur_px), np.nan)
+    evidence = (agreement, meas.residual_px, meas.contrast_sigma, meas.sigma_px, ratio, meas.found)
+    conf = corner_confidence(*evidence, config.confidence)
+    sigma = corner_sigma_px(*evidence, config.precision)
     # A corner far from where the pose puts it is hidden or misread: never move it there.
     keep = (conf >= config.min_confidence) & (agreement <= config.max_agreement_px)
+    keep &= sigma <= config.max_sigma_px
     n = int(keep.sum())
     obs = Observations(
         (name,), np.zeros(n, np.int64), pred.ids[keep, 0], pred.ids[keep, 1], pred.ids[keep, 2],
-        meas.uv_px[keep], conf[keep], np.full(n, method),
+        meas.uv_px[keep], conf[keep], np.full(n, method), sigma[keep],
     )  # fmt: skip
     log.debug("%s: %d corners, PnP RMS %.2f px", name, n, rms)
     gaps, blur = pred.query.gap_px[keep], meas.blur_px[keep]
     return ImageDetection(
-        obs, pose, "", rms, sharpness=sharpness(gaps, blur), gap_to_blur=gap_to_blur(gaps, blur)
+        obs, pose, "", rms, sharpness=sharpness(gaps, blur), gap_to_blur=ratio[keep]
     )

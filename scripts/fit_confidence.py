@@ -4,8 +4,10 @@ Every bench view (scripts/bench_detect.py's VIEWS, cached in out/bench_detect/) 
 with no confidence threshold; each corner's evidence is kept with whether it lies within
 0.5 px of its truth. The logistic model is fitted on the even-numbered views of each
 preset and its calibration is printed on the odd-numbered ones (held out): the share of
-corners within 0.5 px per confidence bin should match the bin. Prints the weights to put
-in ConfidenceConfig; changes nothing by itself.
+corners within 0.5 px per confidence bin should match the bin, on every preset. Sigma's
+weight is held at 0 (detect.confidence says why). Prints the weights to put in
+ConfidenceConfig, and the held-out log loss of the fitted and the present weights;
+changes nothing by itself.
 
     .venv/bin/python scripts/fit_confidence.py
 """
@@ -20,7 +22,8 @@ from dataclasses import replace
 import numpy as np
 
 import recon.detect_image as detect_image_module
-from detect.confidence import ConfidenceConfig, evidence, weights
+from detect.confidence import WEIGHT_FIELDS, ConfidenceConfig, evidence, weights
+from detect.precision import PrecisionConfig
 from recon.detect_image import DetectConfig, detect_image
 from scenes.config import load_scene
 from scenes.scene import build_scene, corner_truth
@@ -34,7 +37,7 @@ BINS = (0.0, 0.2, 0.5, 0.8, 0.9, 1.0001)
 
 
 def _samples(preset: str, view: int, config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Give the evidence (N, 5) of the corners reported in one view and whether each is
+    """Give the evidence (N, 6) of the corners reported in one view and whether each is
     within 0.5 px of its truth (N,)."""
     scene_config, folder = load_scene(preset)
     scene = build_scene(scene_config, folder)
@@ -42,9 +45,10 @@ def _samples(preset: str, view: int, config: DetectConfig) -> tuple[np.ndarray, 
     captured = []
     original = detect_image_module.corner_confidence
 
-    def capture(agreement, residual, contrast, sigma, found, conf_config):
-        captured.append(evidence(agreement, residual, contrast, sigma, conf_config.max_sigma_px))
-        return original(agreement, residual, contrast, sigma, found, conf_config)
+    def capture(agreement, residual, contrast, sigma, ratio, found, conf_config):
+        x = evidence(agreement, residual, contrast, sigma, ratio, conf_config.max_sigma_px)
+        captured.append((x, np.asarray(found, bool)))
+        return original(agreement, residual, contrast, sigma, ratio, found, conf_config)
 
     detect_image_module.corner_confidence = capture
     try:
@@ -55,14 +59,17 @@ def _samples(preset: str, view: int, config: DetectConfig) -> tuple[np.ndarray, 
         detect_image_module.corner_confidence = original
     obs = result.observations
     if not len(obs) or not captured:
-        return np.zeros((0, 5)), np.zeros(0, bool)
-    # With no threshold, the reported corners are those near the pose, in prediction order.
-    x = captured[-1][captured[-1][:, 1] <= config.max_agreement_px]
+        return np.zeros((0, len(WEIGHT_FIELDS))), np.zeros(0, bool)
+    # With no threshold, the reported corners are those near the pose, in prediction order;
+    # those not found (their confidence 0, reported at the prediction) are left out.
+    x, found = captured[-1]
+    near = x[:, 1] <= config.max_agreement_px
+    x, found = x[near], found[near]
     truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, view)}
     good, keep = [], []
     for j in range(len(obs)):
         d = truth[(int(obs.row[j]), int(obs.col[j]), int(obs.corner[j]))]
-        keep.append(bool(d["visible"]))
+        keep.append(bool(d["visible"]) and bool(found[j]))
         err = np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"]) if d["visible"] else 0
         good.append(err <= 0.5)
     keep = np.array(keep)
@@ -109,22 +116,34 @@ def run() -> dict:
     xa, ya = np.concatenate(train_x), np.concatenate(train_y).astype(float)
     xb, yb = np.concatenate(test_x), np.concatenate(test_y).astype(float)
     preset_b = np.concatenate(test_preset)
-    w = fit_logistic(xa, ya)
-    now = weights(ConfidenceConfig())
+    # Sigma's weight held at 0: fitted on the other columns.
+    free = np.array([name != "per_sigma_px" for name in WEIGHT_FIELDS])
+    w = np.zeros(len(WEIGHT_FIELDS))
+    w[free] = fit_logistic(xa[:, free], ya)
+    models = {
+        "fitted": w,
+        "current": weights(ConfidenceConfig()),
+        # The model the confidence was before it had gap over blur: the precision's now.
+        "previous": weights(PrecisionConfig()),
+    }
 
     def prob(x: np.ndarray, weights_: np.ndarray) -> np.ndarray:
         return 1.0 / (1.0 + np.exp(-np.clip(x @ weights_, -50, 50)))
 
-    names = ("bias", "per_agreement_px", "per_residual_px", "per_sigma_px", "per_log_contrast")
+    def log_loss(p: np.ndarray, y: np.ndarray) -> float:
+        p = np.clip(p, 1e-9, 1 - 1e-9)
+        return float(-np.mean(y * np.log(p) + (1 - y) * np.log(1 - p)))
+
     return {
-        "fitted": dict(zip(names, np.round(w, 3).tolist(), strict=True)),
+        "fitted": dict(zip(WEIGHT_FIELDS, np.round(w, 3).tolist(), strict=True)),
         "corners": {"fit": len(ya), "held_out": len(yb)},
         "beyond_0.5px_share": {"fit": float(1 - ya.mean()), "held_out": float(1 - yb.mean())},
-        "held_out_calibration_fitted": calibration(prob(xb, w), yb),
-        "held_out_calibration_current": calibration(prob(xb, now), yb),
+        "held_out_log_loss": {k: round(log_loss(prob(xb, m), yb), 4) for k, m in models.items()},
+        "held_out_calibration": {k: calibration(prob(xb, m), yb) for k, m in models.items()},
         # Per preset: one threshold should mean the same under every set of conditions.
-        "held_out_calibration_current_by_preset": {
-            p: calibration(prob(xb[preset_b == p], now), yb[preset_b == p]) for p in VIEWS
+        "held_out_calibration_by_preset": {
+            k: {p: calibration(prob(xb[preset_b == p], m), yb[preset_b == p]) for p in VIEWS}
+            for k, m in models.items()
         },
         "fit_calibration_fitted": calibration(prob(xa, w), ya),
     }

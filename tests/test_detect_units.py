@@ -12,7 +12,12 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
-from detect.confidence import corner_confidence, facet_agreement_px
+from detect.confidence import (
+    WEIGHT_FIELDS,
+    ConfidenceConfig,
+    corner_confidence,
+    facet_agreement_px,
+)
 from detect.corners import (
     CornerConfig,
     CornerMeasurements,
@@ -31,6 +36,7 @@ from detect.edge_fit import (
     linear_lut,
     sample_linear,
 )
+from detect.precision import PrecisionConfig, corner_sigma_px
 from detect.preprocess import _structure_tensor_at, median_u8
 from detect.quadrants import ContourConfig, contour_corners
 from detect.subpixel import (
@@ -297,14 +303,50 @@ def test_robust_pnp_ignores_outliers():
     assert (residual[:6] > 4).all() and np.median(residual[6:]) < 0.2
 
 
-def test_confidence_falls_with_disagreement():
+def test_confidence_falls_with_disagreement_residual_and_narrow_gaps():
+    n = 4
     agreement = np.array([0.1, 0.5, 1.0, 1.5])
     conf = corner_confidence(
-        agreement, np.full(4, 0.1), np.full(4, 30.0), np.full(4, 0.15), np.ones(4, bool)
-    )
+        agreement, np.full(n, 0.1), np.full(n, 30.0), np.full(n, 0.15), np.full(n, 3.0),
+        np.ones(n, bool),
+    )  # fmt: skip
     assert np.all(np.diff(conf) < 0)
-    assert conf[0] > 0.9 and conf[-1] < 0.2
-    assert corner_confidence(*(np.zeros(1),) * 4, np.zeros(1, bool))[0] == 0.0
+    assert conf[0] > 0.9 and conf[-1] < 0.5
+    base = (np.full(n, 0.1), np.full(n, 0.1), np.full(n, 30.0), np.full(n, 0.15))
+    rough = corner_confidence(base[0], np.array([0.05, 0.2, 0.4, 0.8]), *base[2:],
+                              np.full(n, 3.0), np.ones(n, bool))  # fmt: skip
+    assert np.all(np.diff(rough) < 0)
+    # Gaps narrower than the blur: less sure; beyond the range, no surer.
+    ratio = np.array([0.25, 1.0, 2.0, 5.0])
+    narrow = corner_confidence(*base, ratio, np.ones(n, bool))
+    assert np.all(np.diff(narrow) > 0)
+    assert corner_confidence(*base, ratio * 4.0, np.ones(n, bool))[-1] == narrow[-1]
+    # A corner beside no gap (NaN) counts as the image's median gap over blur.
+    mixed = corner_confidence(*base, np.array([np.nan, 1.0, 2.0, 5.0]), np.ones(n, bool))
+    assert mixed[0] == pytest.approx(narrow[2])
+    assert corner_confidence(*(np.zeros(1),) * 5, np.zeros(1, bool))[0] == 0.0
+
+
+def test_precision_is_the_error_its_model_confidence_implies():
+    # Read as a probability of lying within 0.5 px, the precision model's score gives
+    # p = 1 / (1 + exp(-z)); its sigma is the normal error of that share within 0.5 px.
+    n = 5
+    evidence_ = (
+        np.array([0.05, 0.2, 0.5, 1.0, 1.4]), np.array([0.05, 0.1, 0.3, 0.5, 0.9]),
+        np.array([40.0, 20.0, 8.0, 3.0, 1.5]), np.array([0.08, 0.1, 0.3, 0.8, 2.0]),
+        np.full(n, np.nan),
+    )  # fmt: skip
+    found = np.ones(n, bool)
+    sigma = corner_sigma_px(*evidence_, found)
+    config = PrecisionConfig()
+    as_confidence = ConfidenceConfig(**{f: getattr(config, f) for f in WEIGHT_FIELDS})
+    p = corner_confidence(*evidence_, found, as_confidence)
+    np.testing.assert_allclose(1.0 - np.exp(-0.125 / sigma**2), p, rtol=1e-9)
+    assert np.all(np.diff(sigma) > 0) and sigma[0] < 0.2 and sigma[-1] > 0.5
+    # No gap-over-blur term: the weights stand as they were fitted.
+    same = corner_sigma_px(*evidence_[:4], np.full(n, 0.5), found)
+    np.testing.assert_array_equal(same, sigma)
+    assert np.isinf(corner_sigma_px(*evidence_, np.zeros(n, bool))).all()
 
 
 def test_box_count_equals_the_correlation_it_replaces():

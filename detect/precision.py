@@ -1,0 +1,62 @@
+"""Each corner's standard error (px), for the adjustment's weights.
+
+The confidence (detect.confidence) answers a user's question: is this corner within
+0.5 px? The adjustment asks another: how far off is it likely to be? A corner read to
+0.05 px and one read to 0.2 px are both within 0.5 px, and the confidence gives both
+about the same; the adjustment should weigh the first sixteen times the second.
+
+The model is a logistic one of the same evidence (detect.confidence.evidence), read as the
+error it implies: for an error normal in u and v, of sigma px per axis, the probability
+of lying within 0.5 px is p = 1 - exp(-0.125 / sigma^2), so for a linear score z,
+p = 1 / (1 + exp(-z)) gives sigma^2 = 0.125 / ln(1 + exp(z)). Its weights are those of
+the confidence model this project used until its corners were given a precision of their
+own: its strong residual term tells 0.05 px corners from 0.2 px ones. A refit of it for the
+confidence, tried as the weights, read five of these six figures worse (canting RMSE
+x / y, mrad, with the weights floored at 0.05; these weights in brackets): et150-orbit
+0.079 / 0.060 (0.072 / 0.065), et150-lawnmower 0.176 / 0.276 (0.162 / 0.245), et150-hard
+1.04 / 1.29 (0.93 / 1.12).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from detect.confidence import evidence, linear_score
+
+
+@dataclass(frozen=True)
+class PrecisionConfig:
+    """Logistic weights of the evidence whose implied error is the corner's standard error
+    (see the module docstring); the fields are detect.confidence.ConfidenceConfig's."""
+
+    bias: float = 5.11
+    per_agreement_px: float = -5.025
+    per_residual_px: float = -3.364
+    per_sigma_px: float = -1.449  # sigma is clipped at max_sigma_px first
+    per_log_contrast: float = 0.29
+    per_log_gap_to_blur: float = 0.0
+    max_sigma_px: float = 3.0
+
+
+def corner_sigma_px(
+    agreement_px: np.ndarray,
+    residual_px: np.ndarray,
+    contrast_sigma: np.ndarray,
+    sigma_px: np.ndarray,
+    gap_to_blur: np.ndarray,
+    found: np.ndarray,
+    config: PrecisionConfig = PrecisionConfig(),
+) -> np.ndarray:
+    """Give each of N corners' standard error (px, per axis), shape (N,); inf where not
+    found.
+
+    Parameters are detect.confidence.corner_confidence's.
+    """
+    x = evidence(agreement_px, residual_px, contrast_sigma, sigma_px, gap_to_blur,
+                 config.max_sigma_px)  # fmt: skip
+    # ln(1 + exp(z)), without overflow.
+    rate = np.logaddexp(0.0, linear_score(x, config))
+    sigma = np.sqrt(0.125 / np.maximum(rate, 1e-300))
+    return np.where(np.asarray(found), sigma, np.inf)
