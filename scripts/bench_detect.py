@@ -28,6 +28,11 @@ needs a centre gain of 1 there, and any width gain.
 corner read from the first stretch of its edges only (no long stretch): what the long
 stretch, a fifth to a half of the detection time, buys.
 
+``detect_confidence_calibration``: per preset and confidence bin, the share of the visible
+corners with the right id that lie within 0.5 px of their truth, and their count: one
+threshold should mean the same on every preset (detect.confidence; its fit used the
+even-numbered of these views, its check the odd-numbered ones).
+
 ``detect_cross_check``: the Hough lattice's verdict on each view's measured pose
 (recon.cross_check: the same ids, the same grid by a convention it states, ids that
 differ, or no word) and its time per view over the decode's.
@@ -96,6 +101,7 @@ def _bench_preset(
     errs, found, visible, wrong, ratios, seconds, skipped = [], 0, 0, 0, [], [], []
     visible_used = 0  # of the views not skipped
     offsets_true, offsets_measured = [], []
+    confidence, within = [], []  # of the visible corners with the right id
     corner_ratio, view_ratio, view_blur = [], [], []  # gap over blur (detect.sharpness)
     verdicts: dict[str, int] = {}
     check_ratios = []
@@ -141,6 +147,8 @@ def _bench_preset(
                 true_px[j] = (d["u"], d["v"])
                 found += 1
                 errs.append(float(np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"])))
+                confidence.append(float(obs.confidence[j]))
+                within.append(errs[-1] <= 0.5)
                 reproj = scene.camera.project_world(
                     design_corners[obs.row[j], obs.col[j], obs.corner[j]][None],
                     result.cam_from_world,
@@ -158,6 +166,7 @@ def _bench_preset(
             )  # fmt: skip
     return {
         "gain": _gain(offsets_true, offsets_measured),
+        "calibration": _calibration(np.array(confidence), np.array(within, bool)),
         "cross_check": {**verdicts, "time_ratio": round(float(np.median(check_ratios)), 1)}
         if check_ratios
         else {},
@@ -174,6 +183,21 @@ def _bench_preset(
         "seconds": round(float(np.median(seconds)), 3),
         "skipped": skipped,
     }
+
+
+# Confidence bins of ``detect_confidence_calibration`` (scripts/fit_confidence.py's).
+CONFIDENCE_BINS = (0.0, 0.2, 0.5, 0.8, 0.9, 1.0)
+
+
+def _calibration(confidence: np.ndarray, within: np.ndarray) -> dict[str, dict]:
+    """Give per confidence bin the share of corners within 0.5 px (None where the bin is
+    empty) and their count."""
+    out = {}
+    for lo, hi in itertools.pairwise(CONFIDENCE_BINS):
+        sel = (confidence >= lo) & ((confidence < hi) | (hi == CONFIDENCE_BINS[-1]))
+        share = round(float(within[sel].mean()), 3) if sel.any() else None
+        out[f"{lo:g}-{hi:g}"] = {"within_0.5px": share, "corners": int(sel.sum())}
+    return out
 
 
 # Bins of a corner's narrowest gap over its blur for the gain by sharpness (detect.sharpness).
@@ -233,7 +257,8 @@ def run() -> dict:
                         "detect_recall_views_used", "detect_wrong_ids",
                         "detect_time_ratio", "detect_time_s", "detect_skipped_images",
                         "detect_offset_gain", "detect_gap_to_blur", "detect_blur_px",
-                        "detect_cross_check", "detect_gap_readings")
+                        "detect_cross_check", "detect_gap_readings",
+                        "detect_confidence_calibration")
     }  # fmt: skip
     offsets, gaps = {}, {}
     for name in preset_names():
@@ -252,6 +277,7 @@ def run() -> dict:
         out["detect_skipped_images"][name] = r["skipped"]
         out["detect_offset_gain"][name] = r["gain"]
         out["detect_cross_check"][name] = r["cross_check"]
+        out["detect_confidence_calibration"][name] = r["calibration"]
     # How much of a facet's offset a corner carries, by how well its gaps are seen apart
     # (the table of detect.sharpness).
     out["detect_offset_gain_by_gap_to_blur"] = _gain_by_gap_to_blur(offsets)
