@@ -19,9 +19,10 @@ weight here is 0: it follows the residual (correlation 0.82 on the bench corners
 with it, its sign flips (a larger sigma, more confidence). It serves the adjustment's
 weights instead (detect.precision).
 
-Fitted by scripts/fit_confidence.py on the even-numbered bench views of the four presets
-(814 found, visible corners, 13 % beyond 0.5 px) and checked on the odd-numbered ones
-(held out: 735 corners, 11 % beyond). Held out, the log loss is 0.180, against 0.217
+Fitted by scripts/fit_confidence.py on every other bench view of the four presets (the
+first, third, ... of each preset's in scripts/bench_detect.py's VIEWS: 814 found, visible
+corners, 13 % beyond 0.5 px) and checked on the others (held out: 735 corners, 11 %
+beyond). Held out, the log loss is 0.180, against 0.217
 under the model it replaced (no gap over blur, a sigma weight: detect.precision's now).
 Corners given p in [0.9, 1] were within 0.5 px 99 % of the time (561 corners), [0.8, 0.9)
 80 % (60), [0.5, 0.8) 52 % (61), [0.2, 0.5) 36 % (28), below 0.2 16 % (25). On et150-hard
@@ -39,6 +40,9 @@ import numpy as np
 # The gap over blur taken part (clipped): from gaps that show as nothing but a faint line
 # to gaps seen apart at any blur the bench has.
 GAP_TO_BLUR_RANGE = (0.25, 5.0)
+# Where no corner of the image has one (no edge model fitted): the fit data's median, 2.9,
+# rounded, so that no word on it makes a corner neither surer nor less sure than most.
+GAP_TO_BLUR_UNKNOWN = 3.0
 
 
 @dataclass(frozen=True)
@@ -62,13 +66,13 @@ def evidence(
     ``max_sigma_px``, the natural log of contrast (at least 1) and that of gap over blur.
 
     A corner's gap over blur is NaN beside no gap (the rim) or where no edge model was
-    fitted; it is then the median of the others given, or where none is finite, the top
-    of ``GAP_TO_BLUR_RANGE``. So pass one image's corners at a time.
+    fitted; it is then the median of the others given, or where none is finite,
+    ``GAP_TO_BLUR_UNKNOWN``. So pass one image's corners at a time.
     """
     sigma = np.minimum(np.nan_to_num(np.asarray(sigma_px, float), nan=np.inf), max_sigma_px)
     ratio = np.asarray(gap_to_blur, float).reshape(-1)
     known = np.isfinite(ratio)
-    fill = float(np.median(ratio[known])) if known.any() else GAP_TO_BLUR_RANGE[1]
+    fill = float(np.median(ratio[known])) if known.any() else GAP_TO_BLUR_UNKNOWN
     ratio = np.clip(np.where(known, ratio, fill), *GAP_TO_BLUR_RANGE)
     return np.stack(
         [

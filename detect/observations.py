@@ -11,7 +11,8 @@ import numpy as np
 
 COLUMNS = ("image", "row", "col", "corner", "u", "v", "confidence")
 # Beyond DESIGN.md's columns: how each corner was found, and its standard error (px, per
-# axis; empty where none was estimated: truth, hand clicks, older files).
+# axis, as detect.precision's model gives it, the scale of its weight in the adjustment;
+# empty where none was estimated: truth, hand clicks, older files).
 EXTRA_COLUMNS = ("method", "sigma_px")
 
 
@@ -33,8 +34,9 @@ class Observations:
     method : (N,) str ndarray
         How the corner was found (``"truth"``, ``"predicted"``, ``"hough"``, ``"manual"``...).
     sigma_px : (N,) float ndarray
-        The corner's standard error (px, per axis) for the adjustment's weights
-        (detect.precision); NaN where none was estimated (the weight then comes from the
+        The corner's standard error (px, per axis) for the adjustment's weights, as
+        detect.precision's model gives it (a scale for the weights more than a calibrated
+        error: see there); NaN where none was estimated (the weight then comes from the
         confidence, recon.tracks). All NaN when not given.
     """
 
@@ -194,8 +196,10 @@ def observations_from_csv_text(
             raise ObservationsFormatError(f"{path}: line {line}: {exc}") from None
         if not 0 <= rows[-1][3] <= 3:
             raise ObservationsFormatError(f"{path}: line {line}: corner must be 0..3")
-        if rows[-1][8] <= 0:
-            raise ObservationsFormatError(f"{path}: line {line}: sigma_px must be positive")
+        if not (np.isnan(rows[-1][8]) or 0 < rows[-1][8] < np.inf):
+            raise ObservationsFormatError(
+                f"{path}: line {line}: sigma_px must be a positive number or empty"
+            )
     if not rows:
         return Observations.empty(tuple(names))
     cols = list(zip(*rows, strict=True))

@@ -99,7 +99,7 @@ class DetectConfig:
     prior_sigma_m: float = 3.0
     columns: ColumnConfig = field(default_factory=ColumnConfig)
     # Corners below are not reported, nor those whose standard error is above
-    # max_sigma_px. On et150-hard's flight, the corners given 0.05 to 0.2 are within 0.5 px
+    # max_standard_error_px. On et150-hard's flight, the corners given 0.05 to 0.2 are within 0.5 px
     # one time in five (126 corners, 0.8 px off at the median) and those from 0.03 to 0.05
     # never (10 corners, 1.1 px), but they weigh in the adjustment by their own standard
     # error (detect.precision, floored in recon.tracks), and on a blurred flight they are
@@ -117,7 +117,7 @@ class DetectConfig:
     # 0.05 under the model the confidence had before gap over blur; without this bound,
     # a corner hidden by a support arm and read from the arm's edge was reported 1.25 px
     # off at 0.10, tests/test_detect_bands.py.)
-    max_sigma_px: float = 1.5
+    max_standard_error_px: float = 1.5
     # A start whose last pass finds fewer of its predicted corners than this tries the
     # next column's too (the one finding the largest share is kept).
     start_found_share: float = 0.5
@@ -163,9 +163,10 @@ class DetectConfig:
         if out.prior_sigma_m <= 0:
             raise ValueError("detection config: prior_sigma_m must be positive")
         for name in (
-            "cross_check_px", "contour_max_median_px", "max_agreement_px", "max_sigma_px",
+            "cross_check_px", "contour_max_median_px", "max_agreement_px",
+            "max_standard_error_px",
         ):  # fmt: skip
-            if getattr(out, name) <= 0:
+            if not getattr(out, name) > 0:
                 raise ValueError(f"detection config: {name} must be positive")
         non_negative = {
             "predict.border_edge_min_px": out.predict.border_edge_min_px,
@@ -716,7 +717,7 @@ def _finish(
     sigma = corner_sigma_px(*evidence, config.precision)
     # A corner far from where the pose puts it is hidden or misread: never move it there.
     keep = (conf >= config.min_confidence) & (agreement <= config.max_agreement_px)
-    keep &= sigma <= config.max_sigma_px
+    keep &= sigma <= config.max_standard_error_px
     n = int(keep.sum())
     obs = Observations(
         (name,), np.zeros(n, np.int64), pred.ids[keep, 0], pred.ids[keep, 1], pred.ids[keep, 2],

@@ -204,7 +204,7 @@ def weight_from_sigma(sigma_px: np.ndarray, min_weight: float = MIN_WEIGHT) -> n
     ----------
     sigma_px : (N,) ndarray
         Standard errors (px, per axis), positive; NaN or inf count as no evidence (the
-        floor).
+        floor; :func:`observation_weights` takes the confidence's word there instead).
 
     Returns
     -------

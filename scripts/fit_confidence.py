@@ -14,7 +14,6 @@ changes nothing by itself.
 
 from __future__ import annotations
 
-import itertools
 import json
 import logging
 from dataclasses import replace
@@ -29,11 +28,9 @@ from scenes.config import load_scene
 from scenes.scene import build_scene, corner_truth
 
 # A sibling script: run as scripts/fit_confidence.py, scripts/ is on the path.
-from bench_detect import VIEWS, cached_view  # isort: skip
+from bench_detect import VIEWS, cached_view, confidence_calibration  # isort: skip
 
 log = logging.getLogger(__name__)
-
-BINS = (0.0, 0.2, 0.5, 0.8, 0.9, 1.0001)
 
 
 def _samples(preset: str, view: int, config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -60,8 +57,9 @@ def _samples(preset: str, view: int, config: DetectConfig) -> tuple[np.ndarray, 
     obs = result.observations
     if not len(obs) or not captured:
         return np.zeros((0, len(WEIGHT_FIELDS))), np.zeros(0, bool)
-    # With no threshold, the reported corners are those near the pose, in prediction order;
-    # those not found (their confidence 0, reported at the prediction) are left out.
+    # With no threshold (run's config), the reported corners are those near the pose, in
+    # prediction order; those not found (their confidence 0, reported at the prediction)
+    # are left out here.
     x, found = captured[-1]
     near = x[:, 1] <= config.max_agreement_px
     x, found = x[near], found[near]
@@ -91,18 +89,20 @@ def fit_logistic(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3) -> np.ndarra
 
 
 def calibration(p: np.ndarray, y: np.ndarray) -> dict[str, str]:
-    """Give, per confidence bin, the share of its corners within 0.5 px and their count."""
+    """Give, per confidence bin (bench_detect's), the share of its corners within 0.5 px
+    and their count, as text."""
     out = {}
-    for lo, hi in itertools.pairwise(BINS):
-        sel = (p >= lo) & (p < hi)
-        share = f"{100 * y[sel].mean():.0f} %" if sel.any() else "-"
-        out[f"{lo:.1f}-{min(hi, 1.0):.1f}"] = f"{share} of {int(sel.sum())}"
+    for name, cell in confidence_calibration(p, np.asarray(y, bool)).items():
+        share = "-" if cell["within_0.5px"] is None else f"{100 * cell['within_0.5px']:.0f} %"
+        out[name] = f"{share} of {cell['corners']}"
     return out
 
 
 def run() -> dict:
     """Give the fitted weights and the calibration, in and out of sample."""
-    config = replace(DetectConfig(), min_confidence=0.0)
+    # Every corner near the pose is reported, so that the evidence captured lines up with
+    # the observations, row by row.
+    config = replace(DetectConfig(), min_confidence=0.0, max_standard_error_px=np.inf)
     train_x, train_y, test_x, test_y, test_preset = [], [], [], [], []
     for preset, views in VIEWS.items():
         for k, view in enumerate(views):

@@ -512,7 +512,17 @@ def test_one_confidence_threshold_sets_what_is_reported():
     scene = small_scene(noise=0.1, shot_noise=0.05, blur_px=2.0)
     grey = grey_from_bytes(render_image(scene, 0), "view 0")
     args = (grey, "view 0", scene.camera, scene.design, scene.prior_cam_from_world[0])
-    every = detect_image(*args, replace(config_for(scene), min_confidence=0.0)).observations
+    config = replace(config_for(scene), min_confidence=0.0)
+    every = detect_image(*args, config).observations
+    # Each corner comes with its standard error, within the bound on it; the surer half by
+    # it lies nearer the truth.
+    assert np.all((every.sigma_px > 0) & (every.sigma_px <= config.max_standard_error_px))
+    truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, 0)}
+    ids = zip(every.row.tolist(), every.col.tolist(), every.corner.tolist(), strict=True)
+    true_uv = np.array([(truth[k]["u"], truth[k]["v"]) for k in ids], float)
+    err = np.linalg.norm(every.uv_px - true_uv, axis=1)
+    surer = every.sigma_px <= np.median(every.sigma_px)
+    assert np.median(err[surer]) < np.median(err[~surer])
     threshold = float(np.median(every.confidence))
     sure = detect_image(*args, replace(config_for(scene), min_confidence=threshold)).observations
     assert np.all(sure.confidence >= threshold)

@@ -324,6 +324,9 @@ def test_confidence_falls_with_disagreement_residual_and_narrow_gaps():
     # A corner beside no gap (NaN) counts as the image's median gap over blur.
     mixed = corner_confidence(*base, np.array([np.nan, 1.0, 2.0, 5.0]), np.ones(n, bool))
     assert mixed[0] == pytest.approx(narrow[2])
+    # With no word on it in the whole call, the fit data's median (3).
+    unknown = corner_confidence(*base, np.full(n, np.nan), np.ones(n, bool))
+    np.testing.assert_allclose(unknown, corner_confidence(*base, np.full(n, 3.0), np.ones(n, bool)))
     assert corner_confidence(*(np.zeros(1),) * 5, np.zeros(1, bool))[0] == 0.0
 
 

@@ -282,6 +282,8 @@ def test_job_config_file(tmp_path):
         ("[detection]\nprior_sigma_m = '3'\n", r"prior_sigma_m must be a float"),
         ("[detection.corners]\nmin_inliers = 2.5\n", r"min_inliers must be a whole number"),
         ("[detection]\ncross_check_px = -1.0\n", r"cross_check_px must be positive"),
+        ("[detection]\nmax_standard_error_px = 0.0\n", r"max_standard_error_px must be positive"),
+        ("[detection]\nmax_standard_error_px = nan\n", r"max_standard_error_px must be positive"),
         ("[detection.predict]\nsamples_per_edge = 1\n", r"samples_per_edge must be at least"),
         ("[detection.predict]\nborder_along_px = -1.0\n", r"border_along_px must be >= 0"),
         ("[detection.corners.profile]\nshape_share = 2.0\n", r"shape_share must be in"),

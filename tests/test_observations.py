@@ -44,7 +44,7 @@ def test_a_file_without_sigma_px_reads_as_unknown():
     assert len(obs) == 1 and np.isnan(obs.sigma_px[0]) and obs.confidence[0] == 0.75
 
 
-@pytest.mark.parametrize("value", ["0", "-0.2"])
+@pytest.mark.parametrize("value", ["0", "-0.2", "inf"])
 def test_a_sigma_px_not_positive_is_refused_naming_the_line(value):
     text = f"image,row,col,corner,u,v,confidence,method,sigma_px\nA.jpg,0,1,2,1,1,0.5,x,{value}\n"
     with pytest.raises(ObservationsFormatError, match=r"obs\.csv: line 2: sigma_px"):
