@@ -3,7 +3,9 @@
 The confidence (detect.confidence) answers a user's question: is this corner within
 0.5 px? The adjustment asks another: how far off is it likely to be? A corner read to
 0.05 px and one read to 0.2 px are both within 0.5 px, and the confidence gives both
-about the same; the adjustment should weigh the first sixteen times the second.
+about the same; the adjustment should weigh the first more. (How much more is bounded:
+recon.tracks counts every corner surer than 0.13 px as one at 0.13 px, about the surest
+this model gives.)
 
 The model is a logistic one of the same evidence (detect.confidence.evidence), read as the
 error it implies: for an error normal in u and v, of sigma px per axis, the probability
@@ -12,9 +14,17 @@ p = 1 / (1 + exp(-z)) gives sigma^2 = 0.125 / ln(1 + exp(z)). Its weights are th
 the confidence model this project used until its corners were given a precision of their
 own: its strong residual term tells 0.05 px corners from 0.2 px ones. A refit of it for the
 confidence, tried as the weights, read five of these six figures worse (canting RMSE
-x / y, mrad, with the weights floored at 0.05; these weights in brackets): et150-orbit
+x / y, mrad, with the weights floored at 0.05, not recon.tracks' 0.1; these weights in
+brackets): et150-orbit
 0.079 / 0.060 (0.072 / 0.065), et150-lawnmower 0.176 / 0.276 (0.162 / 0.245), et150-hard
 1.04 / 1.29 (0.93 / 1.12).
+
+What it gives is a scale for the weights more than a calibrated error: the adjustment uses
+only its ratios from corner to corner. Against the truth (scripts/bench_detect.py's
+``detect_sigma_check``), the bench's corners lie at a median of 0.29, 0.41 and 0.23 times
+it on small-fast, et150-orbit and et150-lawnmower (its sigma goes no lower than about
+0.13 px, where they are read to 0.04 to 0.07), and 1.37 times it on et150-hard (1.18
+for a calibrated one): a precision model fitted to the errors themselves is left to do.
 """
 
 from __future__ import annotations

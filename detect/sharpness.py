@@ -36,7 +36,7 @@ A flight's reconstruction wins part of it back (it reads narrow column gaps by t
 centre, recon/gap_pairs.py, and sees each facet from many sides), not all: measured canting
 against true canting over a flight's facets (about x, about y; scripts/bench_flight.py's
 ``flight_canting_gain_by_gap_to_blur``), by the flight's median of its images' gap over
-blur: et150-hard 1.4: 0.72, 0.72; et150-hard without its motion blur 1.7: 0.90, 0.79;
+blur: et150-hard 1.4: 0.71, 0.70; et150-hard without its motion blur 1.7: 0.90, 0.79;
 et150-hard without it and with half its lens blur 2.9: 0.91, 0.86; et150-orbit 2.6: 0.99,
 0.99; et150-lawnmower 4.6: 0.98, 1.00.
 """

@@ -7,12 +7,12 @@ design's, a facet's offset moves its edges in the picture by only part of what i
 and the whole survey reads canting short of its size. Measured canting against true
 canting over a flight's facets (the least-squares slope, about x and about y; recon.analysis.
 score's ``canting_gain``; scripts/bench_flight.py), by the flight's median gap over blur:
-et150-hard 1.4 (a 4 px motion streak, a 1.2 px lens blur) 0.72 and 0.72; et150-hard
+et150-hard 1.4 (a 4 px motion streak, a 1.2 px lens blur) 0.71 and 0.70; et150-hard
 without the motion blur 1.7: 0.90 and 0.79; et150-hard without it and with half its lens
 blur 2.9: 0.91 and 0.86; et150-orbit 2.6: 0.99 and 0.99; et150-lawnmower 4.6: 0.98 and 1.00.
-(With corners reported only from a confidence of 0.2, not 0.05, the first two read 0.52
-and 0.52, 0.72 and 0.63: on a blurred flight those corners are most of what is seen of
-some facets.)
+(With corners reported only from a confidence of 0.2 under the confidence before the
+present one, the first two read 0.52 and 0.52, 0.72 and 0.63: on a blurred flight the
+least sure corners are most of what is seen of some facets.)
 A user
 cannot see that in the figures themselves, which look plausible, only smaller; so it is
 said, with what to change: fly lower (wider gaps in pixels) or expose shorter (less

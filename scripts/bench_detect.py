@@ -30,8 +30,14 @@ stretch, a fifth to a half of the detection time, buys.
 
 ``detect_confidence_calibration``: per preset and confidence bin, the share of the visible
 corners with the right id that lie within 0.5 px of their truth, and their count: one
-threshold should mean the same on every preset (detect.confidence; its fit used the
-even-numbered of these views, its check the odd-numbered ones).
+threshold should mean the same on every preset (detect.confidence; its fit used every
+other one of these views, the first, third, ..., of each preset, its check the others).
+
+``detect_sigma_check``: per preset, each reported corner's error against its truth over its
+standard error (observations.csv's sigma_px, detect.precision): the median and the 90th
+percentile of |error| / sigma, which are 1.18 and 2.15 for errors normal in u and v of
+sigma per axis. Above those, sigma is too small; below, too large (the adjustment uses only
+its ratios from corner to corner, and counts any corner surer than 0.13 px as 0.13 px).
 
 ``detect_cross_check``: the Hough lattice's verdict on each view's measured pose
 (recon.cross_check: the same ids, the same grid by a convention it states, ids that
@@ -101,7 +107,7 @@ def _bench_preset(
     errs, found, visible, wrong, ratios, seconds, skipped = [], 0, 0, 0, [], [], []
     visible_used = 0  # of the views not skipped
     offsets_true, offsets_measured = [], []
-    confidence, within = [], []  # of the visible corners with the right id
+    confidence, within, sigma = [], [], []  # of the visible corners with the right id
     corner_ratio, view_ratio, view_blur = [], [], []  # gap over blur (detect.sharpness)
     verdicts: dict[str, int] = {}
     check_ratios = []
@@ -148,6 +154,7 @@ def _bench_preset(
                 found += 1
                 errs.append(float(np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"])))
                 confidence.append(float(obs.confidence[j]))
+                sigma.append(float(obs.sigma_px[j]))
                 within.append(errs[-1] <= 0.5)
                 reproj = scene.camera.project_world(
                     design_corners[obs.row[j], obs.col[j], obs.corner[j]][None],
@@ -166,7 +173,8 @@ def _bench_preset(
             )  # fmt: skip
     return {
         "gain": _gain(offsets_true, offsets_measured),
-        "calibration": _calibration(np.array(confidence), np.array(within, bool)),
+        "calibration": confidence_calibration(np.array(confidence), np.array(within, bool)),
+        "sigma_check": _sigma_check(np.array(errs), np.array(sigma)),
         "cross_check": {**verdicts, "time_ratio": round(float(np.median(check_ratios)), 1)}
         if check_ratios
         else {},
@@ -185,11 +193,11 @@ def _bench_preset(
     }
 
 
-# Confidence bins of ``detect_confidence_calibration`` (scripts/fit_confidence.py's).
+# Confidence bins of ``detect_confidence_calibration`` (scripts/fit_confidence.py takes them too).
 CONFIDENCE_BINS = (0.0, 0.2, 0.5, 0.8, 0.9, 1.0)
 
 
-def _calibration(confidence: np.ndarray, within: np.ndarray) -> dict[str, dict]:
+def confidence_calibration(confidence: np.ndarray, within: np.ndarray) -> dict[str, dict]:
     """Give per confidence bin the share of corners within 0.5 px (None where the bin is
     empty) and their count."""
     out = {}
@@ -198,6 +206,17 @@ def _calibration(confidence: np.ndarray, within: np.ndarray) -> dict[str, dict]:
         share = round(float(within[sel].mean()), 3) if sel.any() else None
         out[f"{lo:g}-{hi:g}"] = {"within_0.5px": share, "corners": int(sel.sum())}
     return out
+
+
+def _sigma_check(errors_px: np.ndarray, sigma_px: np.ndarray) -> dict:
+    """Give the median and 90th percentile of |error| / sigma over the corners with a
+    standard error (``detect_sigma_check``), and how many there are."""
+    ratio = errors_px / sigma_px
+    ratio = ratio[np.isfinite(ratio)]
+    if not len(ratio):
+        return {"corners": 0, "median": None, "p90": None}
+    median, p90 = np.percentile(ratio, [50, 90])
+    return {"corners": len(ratio), "median": round(float(median), 3), "p90": round(float(p90), 3)}
 
 
 # Bins of a corner's narrowest gap over its blur for the gain by sharpness (detect.sharpness).
@@ -258,7 +277,7 @@ def run() -> dict:
                         "detect_time_ratio", "detect_time_s", "detect_skipped_images",
                         "detect_offset_gain", "detect_gap_to_blur", "detect_blur_px",
                         "detect_cross_check", "detect_gap_readings",
-                        "detect_confidence_calibration")
+                        "detect_confidence_calibration", "detect_sigma_check")
     }  # fmt: skip
     offsets, gaps = {}, {}
     for name in preset_names():
@@ -278,6 +297,7 @@ def run() -> dict:
         out["detect_offset_gain"][name] = r["gain"]
         out["detect_cross_check"][name] = r["cross_check"]
         out["detect_confidence_calibration"][name] = r["calibration"]
+        out["detect_sigma_check"][name] = r["sigma_check"]
     # How much of a facet's offset a corner carries, by how well its gaps are seen apart
     # (the table of detect.sharpness).
     out["detect_offset_gain_by_gap_to_blur"] = _gain_by_gap_to_blur(offsets)
