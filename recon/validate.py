@@ -2,14 +2,49 @@
 
 from __future__ import annotations
 
+import itertools
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from detect.observations import Observations, read_observations_csv
 from recon.checks import InputError
+
+# Confidence bins of the calibration (a corner's confidence is the probability that it lies
+# within 0.5 px, detect.confidence): the top one holds 1.
+CONFIDENCE_BINS = (0.0, 0.2, 0.5, 0.8, 0.9, 1.0)
+
+
+def calibration_by_confidence(confidence: np.ndarray, within: np.ndarray) -> dict[str, dict]:
+    """Give per confidence bin (``CONFIDENCE_BINS``) the share of corners ``within`` 0.5 px
+    (None where the bin is empty) and their count.
+
+    Parameters
+    ----------
+    confidence, within : (M,) ndarray
+        Each corner's confidence, and whether it lies within 0.5 px of its reference.
+    """
+    confidence, within = np.asarray(confidence, float), np.asarray(within, bool)
+    out = {}
+    for lo, hi in itertools.pairwise(CONFIDENCE_BINS):
+        sel = (confidence >= lo) & ((confidence < hi) | (hi == CONFIDENCE_BINS[-1]))
+        share = round(float(within[sel].mean()), 3) if sel.any() else None
+        out[f"{lo:g}-{hi:g}"] = {"within_0.5px": share, "corners": int(sel.sum())}
+    return out
+
+
+def sigma_check(distance_px: np.ndarray, sigma_px: np.ndarray) -> dict:
+    """Give the median and 90th percentile of distance / sigma over the corners with a
+    standard error, and how many there are: 1.18 and 2.15 for errors normal in u and v of
+    sigma per axis."""
+    ratio = np.asarray(distance_px, float) / np.asarray(sigma_px, float)
+    ratio = ratio[np.isfinite(ratio)]
+    if not len(ratio):
+        return {"corners": 0, "median": None, "p90": None}
+    median, p90 = np.percentile(ratio, [50, 90])
+    return {"corners": len(ratio), "median": round(float(median), 3), "p90": round(float(p90), 3)}
 
 
 @dataclass(frozen=True)
@@ -24,11 +59,15 @@ class Comparison:
         Reference corners the detection lacks.
     extra : int
         Detected corners without a reference.
+    confidence, sigma_px : (M,) ndarray
+        The matched detections' confidence and standard error (NaN where none).
     """
 
     distance_px: np.ndarray
     missing: int
     extra: int
+    confidence: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sigma_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def within(self, thresholds_px: tuple[float, ...] = (0.5, 1, 2, 3, 4, 5)) -> dict[str, float]:
         """Give the percentage of matched corners within each threshold."""
@@ -36,7 +75,10 @@ class Comparison:
         return {f"{t:g}": float(100 * np.mean(d <= t)) if len(d) else 0.0 for t in thresholds_px}
 
     def summary(self) -> dict:
-        """Give the numbers as a JSON-ready dict."""
+        """Give the numbers as a JSON-ready dict: the counts, median, p95, the share within
+        N px, the histogram, and the detections' calibration: per confidence bin the share
+        within 0.5 px (``by_confidence``; against hand clicks their own error counts too),
+        and their distances over their standard errors (``sigma_check``)."""
         d = self.distance_px
         hist, edges = np.histogram(
             d, bins=np.arange(0, max(5.0, float(d.max(initial=0))) + 0.5, 0.25)
@@ -49,6 +91,8 @@ class Comparison:
             "p95_px": float(np.percentile(d, 95)) if len(d) else None,
             "percent_within_px": self.within(),
             "histogram": {"edges_px": edges.tolist(), "counts": hist.tolist()},
+            "by_confidence": calibration_by_confidence(self.confidence, d <= 0.5),
+            "sigma_check": sigma_check(d, self.sigma_px),
         }
 
 
@@ -85,18 +129,24 @@ def compare(
     """Give the pixel differences of corners that both sets hold."""
 
     def keyed(obs: Observations, mask: np.ndarray) -> dict:
+        """Give each selected observation's row, by (image, row, col, corner)."""
         return {
-            (obs.image_names[obs.image_index[i]], obs.row[i], obs.col[i], obs.corner[i]): obs.uv_px[
-                i
-            ]
+            (obs.image_names[obs.image_index[i]], obs.row[i], obs.col[i], obs.corner[i]): i
             for i in np.flatnonzero(mask)
         }
 
     det = keyed(detected, detected.confidence >= min_confidence)
     ref = keyed(reference, np.ones(len(reference), bool))
     common = sorted(set(det) & set(ref))
-    dist = np.array([np.linalg.norm(det[k] - ref[k]) for k in common])
-    return Comparison(dist, len(set(ref) - set(det)), len(set(det) - set(ref)))
+    rows = np.array([det[k] for k in common], np.int64)
+    ref_rows = np.array([ref[k] for k in common], np.int64)
+    dist = np.linalg.norm(
+        detected.uv_px[rows].reshape(-1, 2) - reference.uv_px[ref_rows].reshape(-1, 2), axis=1
+    )
+    return Comparison(
+        dist, len(set(ref) - set(det)), len(set(det) - set(ref)), detected.confidence[rows],
+        detected.sigma_px[rows],
+    )  # fmt: skip
 
 
 def plot_png(comparison: Comparison, path: Path) -> None:

@@ -60,6 +60,7 @@ from recon.cross_check import cross_check
 from recon.detect_image import DetectConfig, detect_image
 from recon.files import write_atomic
 from recon.predict import predict
+from recon.validate import calibration_by_confidence, sigma_check
 from scenes.config import load_scene, preset_names
 from scenes.gap_truth import KINDS, GapReadings, gap_readings, summary
 from scenes.scene import build_scene, corner_truth, is_wrong_id, render_image, render_stamp
@@ -173,8 +174,8 @@ def _bench_preset(
             )  # fmt: skip
     return {
         "gain": _gain(offsets_true, offsets_measured),
-        "calibration": confidence_calibration(np.array(confidence), np.array(within, bool)),
-        "sigma_check": _sigma_check(np.array(errs), np.array(sigma)),
+        "calibration": calibration_by_confidence(np.array(confidence), np.array(within, bool)),
+        "sigma_check": sigma_check(np.array(errs), np.array(sigma)),
         "cross_check": {**verdicts, "time_ratio": round(float(np.median(check_ratios)), 1)}
         if check_ratios
         else {},
@@ -191,32 +192,6 @@ def _bench_preset(
         "seconds": round(float(np.median(seconds)), 3),
         "skipped": skipped,
     }
-
-
-# Confidence bins of ``detect_confidence_calibration`` (scripts/fit_confidence.py takes them too).
-CONFIDENCE_BINS = (0.0, 0.2, 0.5, 0.8, 0.9, 1.0)
-
-
-def confidence_calibration(confidence: np.ndarray, within: np.ndarray) -> dict[str, dict]:
-    """Give per confidence bin the share of corners within 0.5 px (None where the bin is
-    empty) and their count."""
-    out = {}
-    for lo, hi in itertools.pairwise(CONFIDENCE_BINS):
-        sel = (confidence >= lo) & ((confidence < hi) | (hi == CONFIDENCE_BINS[-1]))
-        share = round(float(within[sel].mean()), 3) if sel.any() else None
-        out[f"{lo:g}-{hi:g}"] = {"within_0.5px": share, "corners": int(sel.sum())}
-    return out
-
-
-def _sigma_check(errors_px: np.ndarray, sigma_px: np.ndarray) -> dict:
-    """Give the median and 90th percentile of |error| / sigma over the corners with a
-    standard error (``detect_sigma_check``), and how many there are."""
-    ratio = errors_px / sigma_px
-    ratio = ratio[np.isfinite(ratio)]
-    if not len(ratio):
-        return {"corners": 0, "median": None, "p90": None}
-    median, p90 = np.percentile(ratio, [50, 90])
-    return {"corners": len(ratio), "median": round(float(median), 3), "p90": round(float(p90), 3)}
 
 
 # Bins of a corner's narrowest gap over its blur for the gain by sharpness (detect.sharpness).

@@ -24,11 +24,12 @@ import recon.detect_image as detect_image_module
 from detect.confidence import WEIGHT_FIELDS, ConfidenceConfig, evidence, weights
 from detect.precision import PrecisionConfig
 from recon.detect_image import DetectConfig, detect_image
+from recon.validate import calibration_by_confidence
 from scenes.config import load_scene
 from scenes.scene import build_scene, corner_truth
 
 # A sibling script: run as scripts/fit_confidence.py, scripts/ is on the path.
-from bench_detect import VIEWS, cached_view, confidence_calibration  # isort: skip
+from bench_detect import VIEWS, cached_view  # isort: skip
 
 log = logging.getLogger(__name__)
 
@@ -89,10 +90,10 @@ def fit_logistic(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3) -> np.ndarra
 
 
 def calibration(p: np.ndarray, y: np.ndarray) -> dict[str, str]:
-    """Give, per confidence bin (bench_detect's), the share of its corners within 0.5 px
+    """Give, per confidence bin (recon.validate's), the share of its corners within 0.5 px
     and their count, as text."""
     out = {}
-    for name, cell in confidence_calibration(p, np.asarray(y, bool)).items():
+    for name, cell in calibration_by_confidence(p, np.asarray(y, bool)).items():
         share = "-" if cell["within_0.5px"] is None else f"{100 * cell['within_0.5px']:.0f} %"
         out[name] = f"{share} of {cell['corners']}"
     return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -646,8 +647,16 @@ def test_detect_and_validate_cli(tmp_path, capsys):
     image, blur_px, _, _, _, unresolved = sharp[1].split(",")
     assert image == "IMG_0000.png" and abs(float(blur_px) - 0.5) < 0.08
     assert unresolved == "False"
+    header = (out / "observations.csv").read_text().splitlines()[0]
+    assert header == "image,row,col,corner,u,v,confidence,method,sigma_px"
     assert main(["validate", str(out / "observations.csv"), str(root / "truth.json")]) == 0
     assert (out / "validation.json").exists() and (out / "validation.png").exists()
+    # The confidence's word checked on these corners: on a clean image, the sure ones are
+    # within 0.5 px; each has a standard error.
+    validation = json.loads((out / "validation.json").read_text())
+    top = validation["by_confidence"]["0.9-1"]
+    assert top["corners"] >= 10 and top["within_0.5px"] >= 0.9
+    assert validation["sigma_check"]["corners"] == validation["matched"]
     (root / "images" / "IMG_9999.png").write_bytes(b"garbage")
     (out / "observations.csv").unlink()
     assert main([*args, "--out", str(out)]) == 2

@@ -24,3 +24,28 @@ def test_compare_exact_and_shifted():
     assert shifted.extra == 5
     np.testing.assert_allclose(shifted.distance_px, 0.5)
     assert shifted.within()["1"] == 100.0 and shifted.within((0.4,))["0.4"] == 0.0
+
+
+def test_the_detections_calibration_by_confidence_and_sigma():
+    # Ten corners off by known distances, with known confidences and standard errors.
+    ref = np.random.default_rng(2).uniform(0, 100, (10, 2))
+    off = np.array([0.1, 0.2, 0.3, 0.4, 0.6, 0.1, 0.7, 0.9, 0.2, 2.0])
+    det = _obs(ref + off[:, None] * np.array([0.6, 0.8]))
+    confidence = np.array([0.95, 0.95, 0.92, 1.0, 0.91, 0.85, 0.85, 0.6, 0.3, 0.1])
+    sigma = np.array([0.1, 0.2, 0.3, 0.4, 0.6, 0.1, 0.7, 0.9, np.nan, 1.0])
+    det = Observations(
+        det.image_names, det.image_index, det.row, det.col, det.corner, det.uv_px, confidence,
+        det.method, sigma,
+    )  # fmt: skip
+    summary = compare(det, _obs(ref)).summary()
+    bins = summary["by_confidence"]
+    # 0.9 to 1 (1 itself included): four of five within 0.5 px; 0.8 to 0.9: one of two.
+    assert bins["0.9-1"] == {"within_0.5px": 0.8, "corners": 5}
+    assert bins["0.8-0.9"] == {"within_0.5px": 0.5, "corners": 2}
+    assert bins["0.5-0.8"]["corners"] == 1 and bins["0.5-0.8"]["within_0.5px"] == 0.0
+    assert bins["0-0.2"]["corners"] == 1
+    # Distance over sigma: 1 for the eight whose sigma is their distance, 2 for the last;
+    # the one with no sigma does not count.
+    check = summary["sigma_check"]
+    assert check["corners"] == 9 and check["median"] == 1.0
+    np.testing.assert_allclose(check["p90"], 1.2, atol=1e-9)

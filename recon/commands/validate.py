@@ -45,4 +45,10 @@ def run(args: argparse.Namespace) -> int:
         summary["matched"], summary["missing"], summary["extra"], summary["median_px"],
         {k: round(v, 1) for k, v in summary["percent_within_px"].items()},
     )  # fmt: skip
+    top = summary["by_confidence"]["0.9-1"]
+    if top["corners"]:
+        log.info(
+            "of the %d corners given a confidence of 0.9 or more, %.0f %% are within 0.5 px",
+            top["corners"], 100 * top["within_0.5px"],
+        )  # fmt: skip
     return 0
