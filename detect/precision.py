@@ -12,19 +12,24 @@ error it implies: for an error normal in u and v, of sigma px per axis, the prob
 of lying within 0.5 px is p = 1 - exp(-0.125 / sigma^2), so for a linear score z,
 p = 1 / (1 + exp(-z)) gives sigma^2 = 0.125 / ln(1 + exp(z)). Its weights are those of
 the confidence model this project used until its corners were given a precision of their
-own: its strong residual term tells 0.05 px corners from 0.2 px ones. A refit of it for the
-confidence, tried as the weights, read five of these six figures worse (canting RMSE
+own: its strong residual term tells 0.05 px corners from 0.2 px ones. A refit of it for
+the confidence, tried as the weights, read five of these six figures worse (canting RMSE
 x / y, mrad, with the weights floored at 0.05, not recon.tracks' 0.1; these weights in
-brackets): et150-orbit
-0.079 / 0.060 (0.072 / 0.065), et150-lawnmower 0.176 / 0.276 (0.162 / 0.245), et150-hard
-1.04 / 1.29 (0.93 / 1.12).
+brackets): et150-orbit 0.079 / 0.060 (0.072 / 0.065), et150-lawnmower 0.176 / 0.276
+(0.162 / 0.245), et150-hard 1.04 / 1.29 (0.93 / 1.12). So did a precision model fitted to
+the errors (log sigma linear in the evidence, by the likelihood of each corner's error
+radius): better calibrated as an error, it read et150-orbit 0.080 / 0.068, -lawnmower
+0.161 / 0.263 and -hard 1.13 / 1.50 on 12 views (with these weights 0.073 / 0.065,
+0.160 / 0.245, 0.81 / 1.03 on 13).
 
 What it gives is a scale for the weights more than a calibrated error: the adjustment uses
 only its ratios from corner to corner. Against the truth (scripts/bench_detect.py's
 ``detect_sigma_check``), the bench's corners lie at a median of 0.29, 0.41 and 0.23 times
 it on small-fast, et150-orbit and et150-lawnmower (its sigma goes no lower than about
 0.13 px, where they are read to 0.04 to 0.07), and 1.37 times it on et150-hard (1.18
-for a calibrated one): a precision model fitted to the errors themselves is left to do.
+for a calibrated one). The model fitted to the errors (above) gives 0.5 to 1.0 on those
+four presets' held-out views, but weighs worse: the adjustment is better served by
+weights that tell good corners from bad than by ones that spread the good ones apart.
 """
 
 from __future__ import annotations

@@ -99,17 +99,17 @@ class DetectConfig:
     prior_sigma_m: float = 3.0
     columns: ColumnConfig = field(default_factory=ColumnConfig)
     # Corners below are not reported, nor those whose standard error is above
-    # max_standard_error_px. On et150-hard's flight, the corners given 0.05 to 0.2 are within 0.5 px
-    # one time in five (126 corners, 0.8 px off at the median) and those from 0.03 to 0.05
-    # never (10 corners, 1.1 px), but they weigh in the adjustment by their own standard
-    # error (detect.precision, floored in recon.tracks), and on a blurred flight they are
-    # most of what is seen of some facets (the rim row). From 0.03 (0.02 the same), 0.05
-    # and 0.1, the flight reads canting RMSE x / y / z 0.81 / 1.03 / 0.30,
+    # max_standard_error_px. On et150-hard's flight, the corners given 0.05 to 0.2 are
+    # within 0.5 px one time in five (126 corners, 0.8 px off at the median) and those
+    # below 0.05 never (10 corners, 1.1 px), but they weigh in the adjustment by their own
+    # standard error (detect.precision, floored in recon.tracks), and on a blurred flight
+    # they are most of what is seen of some facets (the rim row). From 0.03 (0.02 the
+    # same), 0.05 and 0.1, the flight reads canting RMSE x / y / z 0.81 / 1.03 / 0.30,
     # 0.83 / 1.06 / 0.28 and 1.00 / 1.29 / 0.34 mrad (12 views at 0.1, 13 else), and
-    # carries 0.71 / 0.70, 0.63 / 0.69 and 0.70 / 0.66 of the canting
-    # (under the confidence it had before gap over blur, from 0.05: 0.82 / 1.01 / 0.29,
-    # 0.72 / 0.72). et150-orbit's and -lawnmower's flights have next to none of them. No id
-    # came out wrong on any bench view.
+    # carries 0.71 / 0.70, 0.63 / 0.69 and 0.70 / 0.66 of the canting (under the confidence
+    # it had before gap over blur, from 0.05: 0.82 / 1.01 / 0.29, 0.72 / 0.72).
+    # et150-orbit's and -lawnmower's flights have next to none of them. No id came out
+    # wrong on any bench view.
     min_confidence: float = 0.03
     max_agreement_px: float = 1.5  # farther from the PnP reprojection: reported missing
     # Nor is a corner whose standard error (detect.precision) is larger than this (px):
