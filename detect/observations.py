@@ -196,6 +196,8 @@ def observations_from_csv_text(
             raise ObservationsFormatError(f"{path}: line {line}: {exc}") from None
         if not 0 <= rows[-1][3] <= 3:
             raise ObservationsFormatError(f"{path}: line {line}: corner must be 0..3")
+        if not 0.0 <= rows[-1][6] <= 1.0:
+            raise ObservationsFormatError(f"{path}: line {line}: confidence must be in [0, 1]")
         if not (np.isnan(rows[-1][8]) or 0 < rows[-1][8] < np.inf):
             raise ObservationsFormatError(
                 f"{path}: line {line}: sigma_px must be a positive number or empty"

@@ -16,11 +16,12 @@ own: its strong residual term tells 0.05 px corners from 0.2 px ones. A refit of
 the confidence, tried as the weights, read five of these six figures worse (canting RMSE
 x / y, mrad, with the weights floored at 0.05, not recon.tracks' 0.1; these weights in
 brackets): et150-orbit 0.079 / 0.060 (0.072 / 0.065), et150-lawnmower 0.176 / 0.276
-(0.162 / 0.245), et150-hard 1.04 / 1.29 (0.93 / 1.12). So did a precision model fitted to
-the errors (log sigma linear in the evidence, by the likelihood of each corner's error
-radius): better calibrated as an error, it read et150-orbit 0.080 / 0.068, -lawnmower
-0.161 / 0.263 and -hard 1.13 / 1.50 on 12 views (with these weights 0.073 / 0.065,
-0.160 / 0.245, 0.81 / 1.03 on 13).
+(0.162 / 0.245), et150-hard 1.04 / 1.29 (0.93 / 1.12). A precision model fitted to the
+errors (log sigma linear in the evidence, by the likelihood of each corner's error
+radius), better calibrated as an error, read them worse too, floored at 0.1 as shipped:
+et150-orbit 0.080 / 0.068, -lawnmower 0.161 / 0.263 (x within noise), -hard 1.13 / 1.50
+(with these weights 0.073 / 0.065, 0.160 / 0.245, 0.81 / 1.03); on et150-hard it also
+lost a view (12 of 16 used, against 13), which the figures include.
 
 What it gives is a scale for the weights more than a calibrated error: the adjustment uses
 only its ratios from corner to corner. Against the truth (scripts/bench_detect.py's

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,29 +18,48 @@ CONFIDENCE_BINS = (0.0, 0.2, 0.5, 0.8, 0.9, 1.0)
 
 
 def calibration_by_confidence(confidence: np.ndarray, within: np.ndarray) -> dict[str, dict]:
-    """Give per confidence bin (``CONFIDENCE_BINS``) the share of corners ``within`` 0.5 px
-    (None where the bin is empty) and their count.
+    """Give per confidence bin the share of corners within 0.5 px and their count.
 
     Parameters
     ----------
     confidence, within : (M,) ndarray
-        Each corner's confidence, and whether it lies within 0.5 px of its reference.
+        Each corner's confidence in [0, 1], and whether it lies within 0.5 px of its
+        reference.
+
+    Returns
+    -------
+    dict
+        ``"lo-hi"`` per bin of ``CONFIDENCE_BINS`` (each from lo to below hi, the last to
+        1 itself): ``within_0.5px`` (a share, None where the bin is empty) and ``corners``.
     """
     confidence, within = np.asarray(confidence, float), np.asarray(within, bool)
     out = {}
     for lo, hi in itertools.pairwise(CONFIDENCE_BINS):
-        sel = (confidence >= lo) & ((confidence < hi) | (hi == CONFIDENCE_BINS[-1]))
+        top = hi == CONFIDENCE_BINS[-1]
+        sel = (confidence >= lo) & ((confidence <= hi) if top else (confidence < hi))
         share = round(float(within[sel].mean()), 3) if sel.any() else None
         out[f"{lo:g}-{hi:g}"] = {"within_0.5px": share, "corners": int(sel.sum())}
     return out
 
 
 def sigma_check(distance_px: np.ndarray, sigma_px: np.ndarray) -> dict:
-    """Give the median and 90th percentile of distance / sigma over the corners with a
-    standard error, and how many there are: 1.18 and 2.15 for errors normal in u and v of
-    sigma per axis."""
-    ratio = np.asarray(distance_px, float) / np.asarray(sigma_px, float)
-    ratio = ratio[np.isfinite(ratio)]
+    """Give how far corners lie from their reference in units of their standard error.
+
+    Parameters
+    ----------
+    distance_px, sigma_px : (M,) ndarray
+        Each corner's distance from its reference, and its standard error (px, per axis;
+        NaN, inf or not positive: none, left out).
+
+    Returns
+    -------
+    dict
+        ``median`` and ``p90`` of distance / sigma (1.18 and 2.15 for errors normal in u
+        and v of sigma per axis; None without corners) and ``corners``, how many counted.
+    """
+    distance, sigma = np.asarray(distance_px, float), np.asarray(sigma_px, float)
+    known = np.isfinite(sigma) & (sigma > 0)
+    ratio = distance[known] / sigma[known]
     if not len(ratio):
         return {"corners": 0, "median": None, "p90": None}
     median, p90 = np.percentile(ratio, [50, 90])
@@ -60,14 +79,24 @@ class Comparison:
     extra : int
         Detected corners without a reference.
     confidence, sigma_px : (M,) ndarray
-        The matched detections' confidence and standard error (NaN where none).
+        The matched detections' confidence and standard error; NaN where none, and all
+        NaN when not given.
     """
 
     distance_px: np.ndarray
     missing: int
     extra: int
-    confidence: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    sigma_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    confidence: np.ndarray | None = None
+    sigma_px: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        m = len(self.distance_px)
+        for name in ("confidence", "sigma_px"):
+            value = getattr(self, name)
+            value = np.full(m, np.nan) if value is None else np.asarray(value, float)
+            if value.shape != (m,):
+                raise ValueError(f"Comparison: {name} has shape {value.shape}, not ({m},)")
+            object.__setattr__(self, name, value)
 
     def within(self, thresholds_px: tuple[float, ...] = (0.5, 1, 2, 3, 4, 5)) -> dict[str, float]:
         """Give the percentage of matched corners within each threshold."""
@@ -126,7 +155,23 @@ def read_reference(path: Path) -> Observations:
 def compare(
     detected: Observations, reference: Observations, min_confidence: float = 0.0
 ) -> Comparison:
-    """Give the pixel differences of corners that both sets hold."""
+    """Give the pixel differences of the corners both sets hold.
+
+    Parameters
+    ----------
+    detected : Observations
+        The detector's corners; those below ``min_confidence`` are left out (neither
+        matched nor extra).
+    reference : Observations
+        Hand clicks or truth; of an id given twice in one image, the last counts (as in
+        the detections).
+
+    Returns
+    -------
+    Comparison
+        The distances of the matched corners, ordered by (image, row, col, corner), with
+        the detections' confidence and standard error, and the counts missing and extra.
+    """
 
     def keyed(obs: Observations, mask: np.ndarray) -> dict:
         """Give each selected observation's row, by (image, row, col, corner)."""
@@ -140,9 +185,7 @@ def compare(
     common = sorted(set(det) & set(ref))
     rows = np.array([det[k] for k in common], np.int64)
     ref_rows = np.array([ref[k] for k in common], np.int64)
-    dist = np.linalg.norm(
-        detected.uv_px[rows].reshape(-1, 2) - reference.uv_px[ref_rows].reshape(-1, 2), axis=1
-    )
+    dist = np.linalg.norm(detected.uv_px[rows] - reference.uv_px[ref_rows], axis=1)
     return Comparison(
         dist, len(set(ref) - set(det)), len(set(det) - set(ref)), detected.confidence[rows],
         detected.sigma_px[rows],

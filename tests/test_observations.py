@@ -49,3 +49,10 @@ def test_a_sigma_px_not_positive_is_refused_naming_the_line(value):
     text = f"image,row,col,corner,u,v,confidence,method,sigma_px\nA.jpg,0,1,2,1,1,0.5,x,{value}\n"
     with pytest.raises(ObservationsFormatError, match=r"obs\.csv: line 2: sigma_px"):
         observations_from_csv_text(text, "obs.csv")
+
+
+@pytest.mark.parametrize("value", ["1.5", "-0.1", "nan"])
+def test_a_confidence_outside_0_1_is_refused_naming_the_line(value):
+    text = f"image,row,col,corner,u,v,confidence\nA.jpg,0,1,2,1,1,{value}\n"
+    with pytest.raises(ObservationsFormatError, match=r"obs\.csv: line 2: confidence"):
+        observations_from_csv_text(text, "obs.csv")

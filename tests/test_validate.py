@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from detect.observations import Observations
-from recon.validate import compare
+from recon.validate import Comparison, compare, sigma_check
 
 
 def _obs(uv: np.ndarray) -> Observations:
@@ -27,25 +27,45 @@ def test_compare_exact_and_shifted():
 
 
 def test_the_detections_calibration_by_confidence_and_sigma():
-    # Ten corners off by known distances, with known confidences and standard errors.
-    ref = np.random.default_rng(2).uniform(0, 100, (10, 2))
-    off = np.array([0.1, 0.2, 0.3, 0.4, 0.6, 0.1, 0.7, 0.9, 0.2, 2.0])
-    det = _obs(ref + off[:, None] * np.array([0.6, 0.8]))
-    confidence = np.array([0.95, 0.95, 0.92, 1.0, 0.91, 0.85, 0.85, 0.6, 0.3, 0.1])
-    sigma = np.array([0.1, 0.2, 0.3, 0.4, 0.6, 0.1, 0.7, 0.9, np.nan, 1.0])
+    # Ten corners off by known distances, with known confidences and standard errors,
+    # detected in another order than the reference's, with one more and one fewer.
+    ref = np.random.default_rng(2).uniform(0, 100, (12, 2))
+    off = np.array([0.1, 0.2, 0.3, 0.4, 0.6, 0.1, 0.7, 0.9, 0.2, 2.0, 0.0])
+    confidence = np.array([0.95, 0.9, 0.92, 1.0, 0.91, 0.85, 0.85, 0.6, 0.2, 0.1, 0.5])
+    sigma = np.array([0.1, 0.2, 0.3, 0.4, 0.6, 0.1, 0.7, 0.9, np.nan, 1.0, np.inf])
+    uv = ref[:11] + off[:, None] * np.array([0.6, 0.8])
+    uv[10] = (500.0, 500.0)  # the extra one: an id the reference lacks
+    order = np.random.default_rng(3).permutation(11)
+    n = 11
+    row = np.arange(n)
+    row[10] = 99
     det = Observations(
-        det.image_names, det.image_index, det.row, det.col, det.corner, det.uv_px, confidence,
-        det.method, sigma,
+        ("a.jpg",), np.zeros(n), row[order], np.zeros(n), np.zeros(n), uv[order],
+        confidence[order], np.full(n, "x"), sigma[order],
     )  # fmt: skip
-    summary = compare(det, _obs(ref)).summary()
+    comparison = compare(det, _obs(ref))  # the reference's 11th and 12th: missing
+    assert (comparison.missing, comparison.extra, len(comparison.distance_px)) == (2, 1, 10)
+    np.testing.assert_allclose(comparison.distance_px, off[:10], atol=1e-9)
+    np.testing.assert_array_equal(comparison.confidence, confidence[:10])
+    summary = comparison.summary()
     bins = summary["by_confidence"]
-    # 0.9 to 1 (1 itself included): four of five within 0.5 px; 0.8 to 0.9: one of two.
+    # 0.9 to 1 (0.9 and 1 included): four of five within 0.5 px; 0.8 to 0.9: one of two;
+    # 0.2 falls in 0.2 to 0.5.
     assert bins["0.9-1"] == {"within_0.5px": 0.8, "corners": 5}
     assert bins["0.8-0.9"] == {"within_0.5px": 0.5, "corners": 2}
-    assert bins["0.5-0.8"]["corners"] == 1 and bins["0.5-0.8"]["within_0.5px"] == 0.0
-    assert bins["0-0.2"]["corners"] == 1
+    assert bins["0.5-0.8"] == {"within_0.5px": 0.0, "corners": 1}
+    assert bins["0.2-0.5"] == {"within_0.5px": 1.0, "corners": 1}
+    assert bins["0-0.2"] == {"within_0.5px": 0.0, "corners": 1}
     # Distance over sigma: 1 for the eight whose sigma is their distance, 2 for the last;
     # the one with no sigma does not count.
     check = summary["sigma_check"]
     assert check["corners"] == 9 and check["median"] == 1.0
     np.testing.assert_allclose(check["p90"], 1.2, atol=1e-9)
+    # An infinite or nil standard error is none.
+    assert sigma_check(np.array([0.5, 0.5, 0.5]), np.array([np.inf, 0.0, 0.5]))["corners"] == 1
+
+
+def test_a_comparison_without_confidences_has_them_unknown():
+    summary = Comparison(np.array([0.1, 0.7]), 0, 0).summary()
+    assert summary["sigma_check"]["corners"] == 0
+    assert sum(b["corners"] for b in summary["by_confidence"].values()) == 0

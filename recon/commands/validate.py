@@ -21,7 +21,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="compare observations.csv with hand clicks or a scene's truth.json",
         description=(
             "Histogram of pixel differences and the share of corners within N px, as "
-            "numbers (validation.json) and a PNG plot."
+            "numbers (validation.json) and a PNG plot; in validation.json also the "
+            "confidence's calibration on these corners (by_confidence: the share within "
+            "0.5 px per confidence bin) and their differences over their standard errors "
+            "(sigma_check)."
         ),
     )
     parser.add_argument("observations", type=Path, help="observations.csv from detect")
