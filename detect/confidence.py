@@ -12,23 +12,25 @@ than not), on a clear day and a blurred one alike. The evidence:
 - gap over blur: the corner's narrowest gap over its blur (detect.sharpness.gap_to_blur).
   A gap narrower than the blur is read with the design's width, and a facet moved or
   canted by a millimetre moves its edge by half its gap's change of width towards where
-  the design and the pose put it: agreement cannot see that error, this can.
+  the design and the pose put it: agreement cannot see that error, gap over blur says
+  where it is likely.
 
 The corner's standard error from the edge fits (sigma) is part of the evidence, but its
-weight here is 0: it follows the residual (correlation 0.82 on the bench corners), and fitted
-with it, its sign flips (a larger sigma, more confidence). It serves the adjustment's
-weights instead (detect.precision).
+weight here is 0: it follows the residual (correlation 0.82 on the bench corners), and
+fitted with it, its sign flips (a larger sigma, more confidence). It serves the
+adjustment's weights instead (detect.precision).
 
 Fitted by scripts/fit_confidence.py on every other bench view of the four presets (the
 first, third, ... of each preset's in scripts/bench_detect.py's VIEWS: 814 found, visible
 corners, 13 % beyond 0.5 px) and checked on the others (held out: 735 corners, 11 %
-beyond). Held out, the log loss is 0.180, against 0.217
-under the model it replaced (no gap over blur, a sigma weight: detect.precision's now).
-Corners given p in [0.9, 1] were within 0.5 px 99 % of the time (561 corners), [0.8, 0.9)
-80 % (60), [0.5, 0.8) 52 % (61), [0.2, 0.5) 36 % (28), below 0.2 16 % (25). On et150-hard
-alone, where most gaps are narrower than the blur: [0.9, 1] 93 % (15 corners), [0.8, 0.9)
-72 % (36), [0.5, 0.8) 54 % (52), where the model it replaced gave 76 % (50), 55 % (29) and
-53 % (36): it was sure too soon there.
+beyond). Held out, the log loss is 0.180, against 0.217 under the model it replaced (no
+gap over blur, a sigma weight: detect.precision's now). Corners given p in [0.9, 1] were
+within 0.5 px 99 % of the time (561 corners), [0.8, 0.9) 80 % (60), [0.5, 0.8) 52 % (61),
+[0.2, 0.5) 36 % (28), below 0.2 16 % (25). On et150-hard alone, where most gaps are
+narrower than the blur: [0.9, 1] 93 % (15 corners), [0.8, 0.9) 72 % (36), [0.5, 0.8) 54 %
+(52), where the model it replaced gave 76 % (50), 55 % (29) and 53 % (36): it was sure too
+soon there. (The bench views are images of the flights scripts/bench_flight.py flies: its
+figures for those flights are not held out from this fit.)
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ import numpy as np
 # to gaps seen apart at any blur the bench has.
 GAP_TO_BLUR_RANGE = (0.25, 5.0)
 # Where no corner of the image has one (no edge model fitted): the fit data's median, 2.9,
-# rounded, so that no word on it makes a corner neither surer nor less sure than most.
+# rounded, so that an image with no word on it reads as a typical one.
 GAP_TO_BLUR_UNKNOWN = 3.0
 
 
