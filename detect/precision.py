@@ -30,7 +30,8 @@ it on small-fast, et150-orbit and et150-lawnmower (its sigma goes no lower than 
 0.13 px, where they are read to 0.04 to 0.07), and 1.37 times it on et150-hard (1.18
 for a calibrated one). The model fitted to the errors (above) gives 0.5 to 1.0 on those
 four presets' held-out views, but weighs worse, under the same cap at 0.13 px, for
-reasons not yet found. (Its fit is not among the scripts.)
+reasons not yet found. (scripts/fit_confidence.py fits it: ``sigma_fitted_to_errors``,
+and ``held_out_sigma_check`` for both.)
 """
 
 from __future__ import annotations

@@ -6,8 +6,10 @@ with no confidence threshold; each corner's evidence is kept with whether it lie
 preset and its calibration is printed on the odd-numbered ones (held out): the share of
 corners within 0.5 px per confidence bin should match the bin, on every preset. Sigma's
 weight is held at 0 (detect.confidence says why). Prints the weights to put in
-ConfidenceConfig, and the held-out log loss of the fitted and the present weights;
-changes nothing by itself.
+ConfidenceConfig, and the held-out log loss of the fitted and the present weights; and,
+held out per preset, how far corners lie in units of their standard error, detect.
+precision's and that of a model fitted to the errors (detect.precision says what that
+one did as the adjustment's weights). Changes nothing by itself.
 
     .venv/bin/python scripts/fit_confidence.py
 """
@@ -19,12 +21,13 @@ import logging
 from dataclasses import replace
 
 import numpy as np
+from scipy.optimize import minimize
 
 import recon.detect_image as detect_image_module
 from detect.confidence import WEIGHT_FIELDS, ConfidenceConfig, evidence, weights
 from detect.precision import PrecisionConfig
 from recon.detect_image import DetectConfig, detect_image
-from recon.validate import calibration_by_confidence
+from recon.validate import calibration_by_confidence, sigma_check
 from scenes.config import load_scene
 from scenes.scene import build_scene, corner_truth
 
@@ -35,8 +38,8 @@ log = logging.getLogger(__name__)
 
 
 def _samples(preset: str, view: int, config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Give the evidence (N, 6) of the corners reported in one view and whether each is
-    within 0.5 px of its truth (N,)."""
+    """Give the evidence (N, 6) of the corners reported in one view and each one's distance
+    from its truth (N,, px)."""
     scene_config, folder = load_scene(preset)
     scene = build_scene(scene_config, folder)
     path = cached_view(scene, preset, view)
@@ -57,7 +60,7 @@ def _samples(preset: str, view: int, config: DetectConfig) -> tuple[np.ndarray, 
         detect_image_module.corner_confidence = original
     obs = result.observations
     if not len(obs) or not captured:
-        return np.zeros((0, len(WEIGHT_FIELDS))), np.zeros(0, bool)
+        return np.zeros((0, len(WEIGHT_FIELDS))), np.zeros(0)
     # With no threshold (run's config), the reported corners are those near the pose, in
     # prediction order; those not found (their confidence 0, reported at the prediction)
     # are left out here.
@@ -65,14 +68,15 @@ def _samples(preset: str, view: int, config: DetectConfig) -> tuple[np.ndarray, 
     near = x[:, 1] <= config.max_agreement_px
     x, found = x[near], found[near]
     truth = {(d["row"], d["col"], d["corner"]): d for d in corner_truth(scene, view)}
-    good, keep = [], []
+    errors, keep = [], []
     for j in range(len(obs)):
         d = truth[(int(obs.row[j]), int(obs.col[j]), int(obs.corner[j]))]
         keep.append(bool(d["visible"]) and bool(found[j]))
-        err = np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"]) if d["visible"] else 0
-        good.append(err <= 0.5)
+        errors.append(
+            np.hypot(obs.uv_px[j, 0] - d["u"], obs.uv_px[j, 1] - d["v"]) if keep[-1] else 0
+        )
     keep = np.array(keep)
-    return x[keep], np.array(good)[keep]
+    return x[keep], np.array(errors)[keep]
 
 
 def fit_logistic(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
@@ -87,6 +91,24 @@ def fit_logistic(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3) -> np.ndarra
         if np.abs(step).max() < 1e-8:
             break
     return w
+
+
+def fit_rayleigh(x: np.ndarray, error_px: np.ndarray) -> np.ndarray:
+    """Give weights (K,) of log sigma = x w for ``x`` (N, K), by the likelihood of each
+    corner's error radius ``error_px`` (N,) under a normal error of sigma px per axis in u
+    and v (a Rayleigh distribution: r / sigma^2 exp(-r^2 / 2 sigma^2))."""
+    r2 = np.maximum(np.asarray(error_px, float), 1e-4) ** 2
+
+    def cost(w: np.ndarray) -> tuple[float, np.ndarray]:
+        log_sigma = x @ w
+        inv_var = np.exp(-2.0 * log_sigma)
+        # -log likelihood less the constant log r: 2 log sigma + r^2 / (2 sigma^2).
+        value = np.sum(2.0 * log_sigma + 0.5 * r2 * inv_var)
+        return float(value), x.T @ (2.0 - r2 * inv_var)
+
+    w0 = np.zeros(x.shape[1])
+    w0[0] = np.log(0.2)
+    return minimize(cost, w0, jac=True, method="BFGS").x
 
 
 def calibration(p: np.ndarray, y: np.ndarray) -> dict[str, str]:
@@ -107,15 +129,16 @@ def run() -> dict:
     train_x, train_y, test_x, test_y, test_preset = [], [], [], [], []
     for preset, views in VIEWS.items():
         for k, view in enumerate(views):
-            x, y = _samples(preset, view, config)
+            x, error = _samples(preset, view, config)
             (train_x if k % 2 == 0 else test_x).append(x)
-            (train_y if k % 2 == 0 else test_y).append(y)
+            (train_y if k % 2 == 0 else test_y).append(error)
             if k % 2:
-                test_preset.append(np.full(len(y), preset))
-            log.info("%s view %d: %d corners, %.0f %% within 0.5 px", preset, view, len(y),
-                     100 * y.mean() if len(y) else 0)  # fmt: skip
-    xa, ya = np.concatenate(train_x), np.concatenate(train_y).astype(float)
-    xb, yb = np.concatenate(test_x), np.concatenate(test_y).astype(float)
+                test_preset.append(np.full(len(error), preset))
+            log.info("%s view %d: %d corners, %.0f %% within 0.5 px", preset, view, len(error),
+                     100 * np.mean(error <= 0.5) if len(error) else 0)  # fmt: skip
+    xa, ea = np.concatenate(train_x), np.concatenate(train_y)
+    xb, eb = np.concatenate(test_x), np.concatenate(test_y)
+    ya, yb = (ea <= 0.5).astype(float), (eb <= 0.5).astype(float)
     preset_b = np.concatenate(test_preset)
     # Sigma's weight held at 0: fitted on the other columns.
     free = np.array([name != "per_sigma_px" for name in WEIGHT_FIELDS])
@@ -135,6 +158,18 @@ def run() -> dict:
         p = np.clip(p, 1e-9, 1 - 1e-9)
         return float(-np.mean(y * np.log(p) + (1 - y) * np.log(1 - p)))
 
+    # The corners' standard error: detect.precision's (the previous confidence read as the
+    # error it implies), against a model fitted to the errors themselves (log sigma linear
+    # in the same evidence, sigma's weight 0; tried as the weights, it read the flights
+    # worse: detect.precision says by how much).
+    w_sigma = np.zeros(len(WEIGHT_FIELDS))
+    w_sigma[free] = fit_rayleigh(xa[:, free], ea)
+    z_previous = np.clip(xb @ weights(PrecisionConfig()), -50, 50)
+    sigmas = {
+        "precision": np.sqrt(0.125 / np.logaddexp(0.0, z_previous)),
+        "fitted_to_errors": np.exp(xb @ w_sigma),
+    }
+
     return {
         "fitted": dict(zip(WEIGHT_FIELDS, np.round(w, 3).tolist(), strict=True)),
         "corners": {"fit": len(ya), "held_out": len(yb)},
@@ -147,6 +182,14 @@ def run() -> dict:
             for k, m in models.items()
         },
         "fit_calibration_fitted": calibration(prob(xa, w), ya),
+        # Held out, per preset: |error| / sigma, median 1.18 and p90 2.15 if calibrated.
+        "held_out_sigma_check": {
+            k: {p: sigma_check(eb[preset_b == p], s[preset_b == p]) for p in VIEWS}
+            for k, s in sigmas.items()
+        },
+        "sigma_fitted_to_errors": dict(
+            zip(WEIGHT_FIELDS, np.round(w_sigma, 3).tolist(), strict=True)
+        ),
     }
 
 
