@@ -73,7 +73,13 @@ def corner_sigma_px(
     """
     x = evidence(agreement_px, residual_px, contrast_sigma, sigma_px, gap_to_blur,
                  config.max_sigma_px)  # fmt: skip
-    # ln(1 + exp(z)), without overflow.
-    rate = np.logaddexp(0.0, linear_score(x, config))
-    sigma = np.sqrt(0.125 / np.maximum(rate, 1e-300))
+    sigma = sigma_from_score(linear_score(x, config))
     return np.where(np.asarray(found), sigma, np.inf)
+
+
+def sigma_from_score(score: np.ndarray) -> np.ndarray:
+    """Give the standard error (px, per axis) whose share within 0.5 px is the logistic
+    model's probability 1 / (1 + exp(-score)): sqrt(0.125 / ln(1 + exp(score))), shape as
+    ``score``."""
+    rate = np.logaddexp(0.0, score)  # ln(1 + exp(z)), without overflow
+    return np.sqrt(0.125 / np.maximum(rate, 1e-300))

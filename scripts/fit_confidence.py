@@ -1,9 +1,9 @@
 """Fit the corner confidence (detect.confidence) on rendered views with truth, and check it.
 
 Every bench view (scripts/bench_detect.py's VIEWS, cached in out/bench_detect/) is detected
-with no confidence threshold; each corner's evidence is kept with whether it lies within
-0.5 px of its truth. The logistic model is fitted on the even-numbered views of each
-preset and its calibration is printed on the odd-numbered ones (held out): the share of
+with no confidence threshold; each corner's evidence is kept with its distance from its
+truth. The logistic model is fitted on every other view of each preset (the first, third,
+... in VIEWS) and its calibration is printed on the others (held out): the share of
 corners within 0.5 px per confidence bin should match the bin, on every preset. Sigma's
 weight is held at 0 (detect.confidence says why). Prints the weights to put in
 ConfidenceConfig, and the held-out log loss of the fitted and the present weights; and,
@@ -24,8 +24,8 @@ import numpy as np
 from scipy.optimize import minimize
 
 import recon.detect_image as detect_image_module
-from detect.confidence import WEIGHT_FIELDS, ConfidenceConfig, evidence, weights
-from detect.precision import PrecisionConfig
+from detect.confidence import WEIGHT_FIELDS, ConfidenceConfig, evidence, linear_score, weights
+from detect.precision import PrecisionConfig, sigma_from_score
 from recon.detect_image import DetectConfig, detect_image
 from recon.validate import calibration_by_confidence, sigma_check
 from scenes.config import load_scene
@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 
 def _samples(preset: str, view: int, config: DetectConfig) -> tuple[np.ndarray, np.ndarray]:
     """Give the evidence (N, 6) of the corners reported in one view and each one's distance
-    from its truth (N,, px)."""
+    from its truth (N,), px."""
     scene_config, folder = load_scene(preset)
     scene = build_scene(scene_config, folder)
     path = cached_view(scene, preset, view)
@@ -164,9 +164,8 @@ def run() -> dict:
     # worse: detect.precision says by how much).
     w_sigma = np.zeros(len(WEIGHT_FIELDS))
     w_sigma[free] = fit_rayleigh(xa[:, free], ea)
-    z_previous = np.clip(xb @ weights(PrecisionConfig()), -50, 50)
     sigmas = {
-        "precision": np.sqrt(0.125 / np.logaddexp(0.0, z_previous)),
+        "precision": sigma_from_score(linear_score(xb, PrecisionConfig())),
         "fitted_to_errors": np.exp(xb @ w_sigma),
     }
 
