@@ -12,14 +12,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from detect.observations import Observations, ObservationsFormatError, read_observations_csv
 from recon.camera import Camera
 from recon.checks import InputError
 from recon.design import TroughDesign
-from recon.robust_pnp import robust_pnp
+from recon.robust_pnp import pose_without_start
 from recon.transforms import Rigid3
 
 CLICK_METHOD = "manual"  # the method column of a hand-clicked observation
@@ -69,11 +68,8 @@ def _of_image(obs: Observations, j: int) -> Observations:
 def pose_from_clicks(
     camera: Camera, design: TroughDesign, clicks: Observations, max_rms_px: float = 5.0
 ) -> ClickedPose:
-    """Give ``cam_from_world`` from the clicked corners of one image.
-
-    SQPnP gives the global solution from four or more points (a module's outer corners
-    are coplanar; SQPnP handles that) without a start; the robust refinement then weighs
-    down a click that missed.
+    """Give ``cam_from_world`` from the clicked corners of one image, with no start
+    (recon.robust_pnp.pose_without_start: a click that missed weighs little).
 
     Parameters
     ----------
@@ -87,17 +83,10 @@ def pose_from_clicks(
         return ClickedPose(None, float("inf"), f"{n} clicked corners, a pose needs 4")
     index = (clicks.row * design.n_cols + clicks.col) * 4 + clicks.corner  # corner_index
     points_world = design.corners_m().reshape(-1, 3)[index]
-    ok, rvec, tvec = cv2.solvePnP(
-        points_world.reshape(-1, 1, 3), clicks.uv_px.reshape(-1, 1, 2).astype(np.float64),
-        camera.matrix(), camera.dist_coeffs(), flags=cv2.SOLVEPNP_SQPNP,
-    )  # fmt: skip
-    if not ok:
-        return ClickedPose(None, float("inf"), "no pose fits the clicked corners")
-    start = Rigid3.from_rotvec(rvec.reshape(3), tvec.reshape(3))
-    pose, residual = robust_pnp(camera, points_world, clicks.uv_px, start, huber_px=2.0)
+    pose, residual = pose_without_start(camera, points_world, clicks.uv_px, huber_px=2.0)
     if pose is None:
         return ClickedPose(
-            None, float("inf"), "the clicked corners put the trough behind the camera"
+            None, float("inf"), "no pose fits the clicked corners in front of the camera"
         )
     rms = float(np.sqrt(np.mean(residual**2)))
     if rms > max_rms_px:

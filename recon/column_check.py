@@ -52,6 +52,7 @@ image left ambiguous).
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -59,7 +60,7 @@ import numpy as np
 from detect.corners import CornerConfig, refine_corners
 from recon.camera import Camera
 from recon.design import TroughDesign
-from recon.measure_pass import measure_pass
+from recon.measure_pass import Pass, measure_pass
 from recon.predict import PredictConfig, predict
 from recon.transforms import Rigid3
 
@@ -81,6 +82,9 @@ class ColumnConfig:
     # ... and the image is skipped when the labelling it supports is this many sigmas
     # from the prior itself (a wrong labelling the search reached, not the drone's).
     max_prior_sigmas: float = 4.0
+    # Rows: every relabelling across the aperture by this many rows or fewer is scored
+    # too, the same way (recon.row_check; 0: none).
+    row_shifts: int = 1
 
     def __post_init__(self) -> None:
         if (
@@ -91,11 +95,12 @@ class ColumnConfig:
             or self.min_margin < 0
             or self.min_count < 1
             or self.max_prior_sigmas < self.prior_sigmas
+            or self.row_shifts < 0
         ):
             raise ValueError(
                 "columns: shifts and min_count must be >= 1; search_px, huber_px, agree_px,"
                 " noise_z and prior_sigmas > 0; min_margin >= 0; max_prior_sigmas >="
-                " prior_sigmas"
+                " prior_sigmas; row_shifts >= 0"
             )
 
 
@@ -123,6 +128,9 @@ class ColumnVerdict:
     tied_offsets_m : tuple of float
         Ambiguous: the moves of the labellings the image and the prior cannot tell apart
         (``offset_m`` first), when every labelling the prior allows was scored.
+    measured : (LabellingSupport, Pass) or None
+        The best labelling's support (its edges beyond the ends not counted) and its last
+        measuring pass, when a verdict keeps or ties it.
     """
 
     shift: int
@@ -132,6 +140,9 @@ class ColumnVerdict:
     scores: dict[float, float] = field(default_factory=dict)
     offset_m: float = 0.0
     tied_offsets_m: tuple[float, ...] = ()  # for a flight to settle (recon.tied_ids)
+    # The best labelling's support and its last measuring pass (the row test starts from
+    # them, recon.row_check): None where it was not measured.
+    measured: tuple[LabellingSupport, Pass] | None = None
 
 
 def column_pitch_m(design: TroughDesign) -> float:
@@ -193,7 +204,7 @@ def module_period(design: TroughDesign) -> tuple[int, float]:
 
 
 @dataclass(frozen=True)
-class _Support:
+class LabellingSupport:
     """What one labelling's refitted pose explains."""
 
     explained: int  # corners measured within agree_px of the pose
@@ -213,15 +224,58 @@ class _Support:
         return 2.0 * self.shown - self.edges - (self.beyond or 0.0)
 
 
-def _count(
+def support_margin(support: LabellingSupport, config: ColumnConfig) -> float:
+    """Give the score by which a labelling must lead one with ``support`` to beat it
+    clearly: which borderline edges a labelling shows is noise, and the more edges go
+    unseen, the more the score can move by chance."""
+    unseen = support.edges - support.shown
+    return max(config.min_margin, config.noise_z * np.sqrt(unseen + 1.0))
+
+
+def leading(
+    support: dict[float, LabellingSupport],
+    config: ColumnConfig,
+    beyond: Callable[[LabellingSupport], float],
+) -> float:
+    """Give the best of the labellings scored in ``support`` (the smaller move of equals),
+    with what each shows beyond the collector (``beyond``, of a support with a pose)
+    measured for it and every one within its margin; ``support`` is updated.
+
+    What lies beyond only lowers a score: measured for the labellings that can lead (until
+    none unmeasured is within the margin of the best measured), the best and its ties are
+    those of measuring every one, at a few measurements instead of a dozen.
+    """
+    while True:
+        best = max(support, key=lambda k: (support[k].score, -abs(k)))
+        floor = support[best].score - support_margin(support[best], config)
+        todo = [k for k, s in support.items() if s.beyond is None and s.score > floor]
+        if not todo:
+            return best
+        for k in todo:
+            s = support[k]
+            support[k] = replace(s, beyond=0.0 if s.pose is None else beyond(s))
+
+
+def labelling_support(
     image: np.ndarray, camera: Camera, design: TroughDesign, pose: Rigid3, noise: float,
     config: ColumnConfig, predict_config: PredictConfig, corner_config: CornerConfig,
-) -> _Support:  # fmt: skip
+) -> LabellingSupport:  # fmt: skip
     """Give what the best pose under this labelling explains, and predicts.
 
     The pose is refitted to the labelling first: a pose fitted to a grid labelled a column
     off has extrapolated the column it could not see, and would undercount the right one.
     """
+    return measured_support(
+        image, camera, design, pose, noise, config, predict_config, corner_config
+    )[0]
+
+
+def measured_support(
+    image: np.ndarray, camera: Camera, design: TroughDesign, pose: Rigid3, noise: float,
+    config: ColumnConfig, predict_config: PredictConfig, corner_config: CornerConfig,
+) -> tuple[LabellingSupport, Pass | None]:  # fmt: skip
+    """Give :func:`labelling_support`'s support, and its last measuring pass (None when
+    none was run)."""
     result = None
     for search in config.search_px:
         result = measure_pass(
@@ -230,15 +284,16 @@ def _count(
         )  # fmt: skip
         if result.pose is None:
             n = len(result.pred)
-            return _Support(0, n, 0.0, 2 * n)
+            return LabellingSupport(0, n, 0.0, 2 * n), result
         pose = result.pose
     if result is None:
-        return _Support(0, 0, 0.0, 0)
+        return LabellingSupport(0, 0, 0.0, 0), None
     n = len(result.pred)
-    return _Support(
+    support = LabellingSupport(
         int((result.residual_px <= config.agree_px).sum()), n,
         float(result.meas.edge_support.sum()), 2 * n, None, pose,
     )  # fmt: skip
+    return support, result
 
 
 def extended(design: TroughDesign, columns: int) -> TroughDesign:
@@ -301,7 +356,8 @@ class _Labellings:
     predict_config: PredictConfig
     corner_config: CornerConfig
     moves_m: dict[float, float] = field(default_factory=dict)  # name -> move (m)
-    support: dict[float, _Support] = field(default_factory=dict)
+    support: dict[float, LabellingSupport] = field(default_factory=dict)
+    passes: dict[float, Pass] = field(default_factory=dict)  # each one's last pass
 
     def columns(self, key: float) -> int:
         """Give the whole columns a labelling moves by."""
@@ -312,42 +368,29 @@ class _Labellings:
         for key in keys:
             if key not in self.support:
                 moved = moved_along_y(self.pose, self.moves_m[key])
-                self.support[key] = _count(
+                self.support[key], measured = measured_support(
                     self.image, self.camera, self.design, moved, self.noise, self.config,
                     self.predict_config, self.corner_config,
                 )  # fmt: skip
+                if measured is not None:
+                    self.passes[key] = measured
 
     def top(self) -> float:
         """Give the best scored labelling (the nearer to the fit of equals), with the
-        edges beyond the ends measured for it and every one within its margin.
+        edges beyond the ends measured for it and every one within its margin
+        (:func:`leading`)."""
 
-        Those edges only lower a score: measured for the labellings that can lead (until
-        none unmeasured is within the margin of the best measured), the best and its ties
-        are those of measuring every one, at a few measurements instead of a dozen.
-        """
-        while True:
-            best = max(self.support, key=lambda k: (self.support[k].score, -abs(k)))
-            floor = self.support[best].score - self.margin(best)
-            todo = [k for k, s in self.support.items() if s.beyond is None and s.score > floor]
-            if not todo:
-                return best
-            for k in todo:
-                support = self.support[k]
-                beyond = 0.0
-                if support.pose is not None:
-                    beyond = _shown_beyond_ends(
-                        self.image, self.camera, self.design, support.pose, self.noise,
-                        self.config, self.predict_config, self.corner_config,
-                    )  # fmt: skip
-                self.support[k] = replace(support, beyond=beyond)
+        def beyond(support: LabellingSupport) -> float:
+            return _shown_beyond_ends(
+                self.image, self.camera, self.design, support.pose, self.noise, self.config,
+                self.predict_config, self.corner_config,
+            )  # fmt: skip
+
+        return leading(self.support, self.config, beyond)
 
     def margin(self, key: float) -> float:
-        """Give the score by which a labelling must lead ``key`` to beat it clearly: which
-        borderline edges a labelling shows is noise, and the more edges go unseen, the
-        more the score can move by chance."""
-        support = self.support[key]
-        unseen = support.edges - support.shown
-        return max(self.config.min_margin, self.config.noise_z * np.sqrt(unseen + 1.0))
+        """Give the score by which a labelling must lead ``key`` to beat it clearly."""
+        return support_margin(self.support[key], self.config)
 
     def prior_off(self, key: float) -> float:
         """Give how far (prior sigmas, along y) a labelling puts the camera from the
@@ -494,8 +537,11 @@ def column_verdict(
             f" {found.prior_off(best):.1f} prior sigmas ({prior_sigma_m:.1f} m) from the"
             " drone's position", scores, offset_m,
         )  # fmt: skip
+    measured = None
+    if best in found.passes:
+        measured = (replace(found.support[best], beyond=None), found.passes[best])
     if not rivals:
-        return ColumnVerdict(shift, counts, False, "", scores, offset_m)
+        return ColumnVerdict(shift, counts, False, "", scores, offset_m, (), measured)
     # The labellings are given for a flight to settle only if every one the prior allows
     # was scored.
     complete = all(k in found.support for k in found.allowed(best))
@@ -506,7 +552,7 @@ def column_verdict(
         f"column offset ambiguous: offsets {[_name(k) for k in named]} score"
         f" {[scores[k] for k in named]} against {scores[best]} (facet edges shown less not"
         f" shown, margin {margin:.0f}), and the prior ({prior_sigma_m:.1f} m) cannot tell"
-        " them apart", scores, offset_m, tied_offsets,
+        " them apart", scores, offset_m, tied_offsets, measured,
     )  # fmt: skip
 
 

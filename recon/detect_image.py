@@ -62,6 +62,7 @@ from recon.design import TroughDesign
 from recon.measure_pass import Pass, contour_pass, measure_pass, quick
 from recon.no_prior import NoPriorConfig, pose_without_prior
 from recon.predict import PredictConfig, Prediction, predict
+from recon.row_check import row_verdict
 from recon.transforms import Rigid3
 
 log = logging.getLogger(__name__)
@@ -447,10 +448,30 @@ def _from_prior(
         grey.full, camera, design, probe[0], prior, config.prior_sigma_m, noise, config.columns,
         whole_edges, quick(config.corners),
     )  # fmt: skip
-    if verdict.ambiguous and verdict.tied_offsets_m:
-        return _tied(grey, camera, design, start, probe, verdict, noise, config, name)
-    if verdict.ambiguous:
+    if verdict.ambiguous and not verdict.tied_offsets_m:
         return verdict.message
+    # The rows across the aperture, under the columns the test keeps (or the first tied).
+    rows = row_verdict(
+        grey.full, camera, design, moved_along_y(probe[0], verdict.offset_m), prior,
+        config.prior_sigma_m, noise, config.columns, whole_edges, quick(config.corners),
+        verdict.measured,
+    )  # fmt: skip
+    if rows.ambiguous:
+        return rows.message
+    if rows.shift != 0:
+        # The columns were tested under rows now moved: tested again under these. Tied
+        # columns are not given for a flight to settle here (a rare image: skipped).
+        log.debug("%s: grid moved by %d rows", name, rows.shift)
+        verdict = column_verdict(
+            grey.full, camera, design, rows.pose, prior, config.prior_sigma_m, noise,
+            config.columns, whole_edges, quick(config.corners),
+        )  # fmt: skip
+        if verdict.ambiguous:
+            return verdict.message
+        moved = moved_along_y(rows.pose, verdict.offset_m)
+        return _fine(grey, camera, design, moved, noise, config)
+    if verdict.ambiguous:
+        return _tied(grey, camera, design, start, probe, verdict, noise, config, name)
     if verdict.offset_m != 0.0:
         log.debug("%s: grid moved by %d columns", name, verdict.shift)
         moved = moved_along_y(probe[0], verdict.offset_m)

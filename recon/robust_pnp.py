@@ -80,3 +80,43 @@ def robust_pnp(
         return None, np.full(n, np.inf)
     proj, _ = cv2.projectPoints(obj, rvec, tvec, k, dist)
     return pose, np.linalg.norm(proj.reshape(-1, 2) - target, axis=1)
+
+
+def pose_without_start(
+    camera: Camera, points_world: np.ndarray, uv_px: np.ndarray, huber_px: float = 1.0
+) -> tuple[Rigid3 | None, np.ndarray]:
+    """Give ``cam_from_world`` fitted robustly with no start, and the residuals.
+
+    SQPnP gives the global solution from four or more points (coplanar ones too: a
+    module's outer corners), then :func:`robust_pnp` refines it from there, so a point that
+    missed weighs little.
+
+    Parameters
+    ----------
+    camera : Camera
+    points_world : (N, 3) ndarray
+        Design corners, trough frame (m).
+    uv_px : (N, 2) ndarray
+        Their raw pixels.
+    huber_px : float
+        As :func:`robust_pnp`'s.
+
+    Returns
+    -------
+    pose : Rigid3 or None
+        None with fewer than 4 points, no SQPnP solution or a point behind the camera.
+    residual_px : (N,) ndarray
+        As :func:`robust_pnp`'s.
+    """
+    n = len(points_world)
+    if n < 4:
+        return None, np.full(n, np.inf)
+    ok, rvec, tvec = cv2.solvePnP(
+        np.ascontiguousarray(points_world, np.float64).reshape(-1, 1, 3),
+        np.ascontiguousarray(uv_px, np.float64).reshape(-1, 1, 2),
+        camera.matrix(), camera.dist_coeffs(), flags=cv2.SOLVEPNP_SQPNP,
+    )  # fmt: skip
+    if not ok:
+        return None, np.full(n, np.inf)
+    start = Rigid3.from_rotvec(rvec.reshape(3), tvec.reshape(3))
+    return robust_pnp(camera, points_world, uv_px, start, huber_px=huber_px)

@@ -201,7 +201,7 @@ def test_the_column_search_does_not_stop_at_the_first_fall(monkeypatch):
     # either way, 101 two columns off). Scores made up by offset, standing in for the
     # image's evidence.
     import recon.column_check as column_module
-    from recon.column_check import _Support
+    from recon.column_check import LabellingSupport
     from recon.design import load_design
 
     design = load_design("et150")
@@ -212,9 +212,9 @@ def test_the_column_search_does_not_stop_at_the_first_fall(monkeypatch):
     def fake_count(image, camera, design, moved, *args):
         k = round((pose.centre()[1] - moved.centre()[1]) / pitch)  # moved by k columns
         score = made_up.get(k, -100.0)
-        return _Support(60, 100, (score + 200.0) / 2.0, 200)  # score = 2 shown - edges
+        return LabellingSupport(60, 100, (score + 200.0) / 2.0, 200)  # score = 2 shown - edges
 
-    monkeypatch.setattr(column_module, "_count", fake_count)
+    monkeypatch.setattr(column_module, "measured_support", lambda *a: (fake_count(*a), None))
     verdict = column_verdict(None, None, design, pose, pose, 5.0, 1.0)
     assert verdict.shift == -2 and not verdict.ambiguous, verdict.message
     assert set(made_up) <= set(verdict.scores)
@@ -318,7 +318,7 @@ def test_a_module_twin_is_scored_as_its_own_move(monkeypatch, prior_sigma_m):
     # is the twin, or both tied for the flight, never four columns on alone.
     # (Scores made up by move, standing in for the image's evidence.)
     import recon.column_check as column_module
-    from recon.column_check import _Support
+    from recon.column_check import LabellingSupport
     from recon.design import load_design
 
     design = load_design("et150").repeated(3, 12.27)
@@ -334,9 +334,9 @@ def test_a_module_twin_is_scored_as_its_own_move(monkeypatch, prior_sigma_m):
         move_m = pose.centre()[1] - moved.centre()[1]
         scored.append(move_m)
         score = next((v for m, v in made_up.items() if abs(m - move_m) < 1e-6), -50.0)
-        return _Support(60, 100, (score + 200.0) / 2.0, 200)  # score = 2 shown - edges
+        return LabellingSupport(60, 100, (score + 200.0) / 2.0, 200)  # score = 2 shown - edges
 
-    monkeypatch.setattr(column_module, "_count", fake_count)
+    monkeypatch.setattr(column_module, "measured_support", lambda *a: (fake_count(*a), None))
     prior = moved_along_y(pose, twin_m)  # the camera where the twin puts it
     verdict = column_verdict(None, None, design, pose, prior, prior_sigma_m, 1.0)
     assert any(abs(m - twin_m) < 1e-6 for m in scored)
@@ -353,7 +353,7 @@ def test_a_labelling_far_from_the_prior_is_not_taken(monkeypatch):
     # The image supports a labelling whose camera is 10 sigmas from the drone's prior:
     # one the search reached by a pose gone wrong. The image is skipped.
     import recon.column_check as column_module
-    from recon.column_check import _Support
+    from recon.column_check import LabellingSupport
     from recon.design import load_design
 
     design = load_design("et150")
@@ -363,9 +363,9 @@ def test_a_labelling_far_from_the_prior_is_not_taken(monkeypatch):
     def fake_count(image, camera, design, moved, *args):
         columns = round((pose.centre()[1] - moved.centre()[1]) / pitch)
         score = 100.0 if columns == 3 else 0.0
-        return _Support(60, 100, (score + 200.0) / 2.0, 200)
+        return LabellingSupport(60, 100, (score + 200.0) / 2.0, 200)
 
-    monkeypatch.setattr(column_module, "_count", fake_count)
+    monkeypatch.setattr(column_module, "measured_support", lambda *a: (fake_count(*a), None))
     verdict = column_verdict(None, None, design, pose, pose, 0.5, 1.0)
     assert verdict.ambiguous and "prior sigmas" in verdict.message, verdict.message
     assert verdict.shift == 3

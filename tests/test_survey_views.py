@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-import pytest
 
 from detect.preprocess import grey_from_bytes
 from recon.detect_image import detect_image
@@ -75,8 +74,8 @@ MODULE_OFF = {
 }
 
 # One module straight down from 16 m, tilted 47 degrees towards the camera's side: the
-# grid is placed one facet row across the aperture (30 wrong ids, 134 to 175 px off, at
-# confidences to 0.94). The column test only moves the grid along the collector.
+# grid was placed one facet row across the aperture (30 wrong ids, 134 to 175 px off, at
+# confidences to 0.94) while the column test alone moved the grid, along the collector.
 ROW_OFF = {
     "name": "survey-row-off",
     "design": "et150",
@@ -110,7 +109,7 @@ ROW_OFF = {
 }
 
 # One module from 26 to 33 m up and 20 m aside (facets some 90 px long at this
-# resolution): the whole pose settles 22 px off, and 44 corners are reported there,
+# resolution): the whole pose settled 22 px off, and 44 corners were reported there,
 # consistent with it (PnP RMS 0.72 px): every id wrong.
 FAR_OFF = {
     "name": "survey-far-off",
@@ -173,19 +172,19 @@ def test_a_collector_a_module_off_is_not_taken(caplog):
     assert result.skipped.startswith("column offset ambiguous") or len(result.observations) >= 100
 
 
-@pytest.mark.skip(
-    reason="open: the grid is placed one facet row across the aperture (30 wrong ids): "
-    "only the columns are relabelled and scored (recon.column_check), never the rows"
-)
 def test_a_steeply_tracked_trough_straight_down_keeps_its_rows():
     scene, result = _detect(ROW_OFF, 5)
+    # The grid a row across is moved back by the row test (recon.row_check): 72 corners
+    # of the 82 visible, every id right; without it, 30 corners, every id wrong.
+    visible = sum(c["visible"] for c in corner_truth(scene, 5))
+    assert visible == 82
     assert _wrong(scene, 5, result) == 0
+    assert result.skipped.startswith("row labelling ambiguous") or len(result.observations) >= 60
 
 
-@pytest.mark.skip(
-    reason="open: from 30 m up and 20 m aside the pose settles 22 px off and 44 corners "
-    "are reported consistent with it (PnP RMS 0.72 px), every id wrong"
-)
 def test_a_far_oblique_view_is_not_read_off_its_edges():
     scene, result = _detect(FAR_OFF, 9)
+    # Every labelling tested shows fewer of its edges than it misses (column scores -24
+    # and below, rows -11 and -13): the row test finds two such labellings tied, and the
+    # image is skipped. Reading it (112 corners visible) is open.
     assert _wrong(scene, 9, result) == 0

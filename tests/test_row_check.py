@@ -1,0 +1,169 @@
+"""The row test (recon.row_check): a grid relabelled by whole rows across the aperture."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from detect_fixtures import config_for, score, small_scene
+
+from detect.preprocess import grey_from_bytes, noise_sigma
+from recon.column_check import LabellingSupport
+from recon.design import CORNER_EDGE_INDEX, load_design
+from recon.detect_image import detect_image
+from recon.robust_pnp import pose_without_start
+from recon.row_check import extended_rows, row_verdict
+from recon.transforms import Rigid3
+from scenes.scene import render_image
+
+
+def test_extended_rows_continue_the_parabola_beyond_each_rim():
+    design = load_design("et150")
+    wider = extended_rows(design, 2)
+    assert wider.n_rows == design.n_rows + 4 and wider.n_cols == design.n_cols
+    # The design's rows are rows 2.. of the wider one, corners and all.
+    np.testing.assert_array_equal(wider.corners_m()[2:-2], design.corners_m())
+    x = wider.x_edges_m
+    # Each added row is as wide as the rim row beside it, and they abut.
+    np.testing.assert_allclose(x[:2, 1] - x[:2, 0], x[2, 1] - x[2, 0])
+    np.testing.assert_allclose(x[-2:, 1] - x[-2:, 0], x[-3, 1] - x[-3, 0])
+    np.testing.assert_allclose(x[:2, 1], x[1:3, 0])
+    np.testing.assert_allclose(x[-2:, 0], x[-3:-1, 1])
+    # On the parabola continued.
+    c = wider.corners_m()
+    np.testing.assert_allclose(c[..., 2], c[..., 0] ** 2 / (4 * design.focal_length_m))
+    assert CORNER_EDGE_INDEX[0][0] in (0, 1)
+
+
+@pytest.fixture(scope="module")
+def small_view():
+    scene = small_scene(noise=0.01, shot_noise=0.01)
+    grey = grey_from_bytes(render_image(scene, 0), "view 0")
+    return scene, grey
+
+
+def _row_off(scene, rows: int) -> Rigid3:
+    """Give the pose that draws design row r where the truth shows row r + ``rows``."""
+    truth = scene.cam_from_world[0]
+    corners = scene.design.corners_m()
+    n = scene.design.n_rows
+    source = corners[max(rows, 0) : n + min(rows, 0)].reshape(-1, 3)  # rows seen
+    target = corners[max(-rows, 0) : n - max(rows, 0)].reshape(-1, 3)  # as labelled
+    uv = scene.camera.project_world(source, truth)
+    pose, _ = pose_without_start(scene.camera, target, uv)
+    return pose
+
+
+def _verdict(small_view, pose, prior_sigma_m=5.0):
+    scene, grey = small_view
+    return row_verdict(
+        grey.full, scene.camera, scene.design, pose, scene.cam_from_world[0], prior_sigma_m,
+        noise_sigma(grey.full), corner_config=config_for(scene).corners,
+    )  # fmt: skip
+
+
+def test_the_true_rows_are_kept(small_view):
+    verdict = _verdict(small_view, small_view[0].cam_from_world[0])
+    assert verdict.shift == 0 and not verdict.ambiguous, verdict.message
+    assert set(verdict.scores) == {-1, 0, 1}
+    assert all(verdict.scores[0] > v + 20 for k, v in verdict.scores.items() if k)
+
+
+@pytest.mark.parametrize("rows", [-1, 1])
+def test_a_grid_a_row_across_is_relabelled(small_view, rows):
+    scene, _ = small_view
+    truth = scene.cam_from_world[0]
+    off = _row_off(scene, rows)
+    # The pose a row off is far from the truth: metres, not a column's move.
+    assert np.linalg.norm(off.centre() - truth.centre()) > 0.3
+    verdict = _verdict(small_view, off)
+    assert verdict.shift == rows and not verdict.ambiguous, verdict.message
+    corners = scene.design.corners_m().reshape(-1, 3)
+    moved_px = np.linalg.norm(
+        scene.camera.project_world(corners, verdict.pose)
+        - scene.camera.project_world(corners, truth),
+        axis=1,
+    )
+    assert moved_px.max() < 0.5
+
+
+def test_a_row_labelling_far_from_the_prior_is_not_scored(small_view):
+    # The labellings a row off put the camera 1.08 m from the truth, which is the prior:
+    # 21 sigmas of 0.05 m.
+    verdict = _verdict(small_view, small_view[0].cam_from_world[0], prior_sigma_m=0.05)
+    assert verdict.shift == 0 and not verdict.ambiguous
+    assert set(verdict.scores) == {0}
+
+
+def _tied_rows(monkeypatch):
+    """Make every labelling a row off score as the one tested."""
+    import recon.row_check as row_module
+
+    real = row_module.measured_support
+    tested = []
+
+    def remembered(*args):
+        support, measured = real(*args)
+        tested.append(support)
+        return support, measured
+
+    def as_tested(*args):
+        s = tested[-1]
+        return LabellingSupport(s.explained, s.predicted, s.shown, s.edges, None, s.pose)
+
+    monkeypatch.setattr(row_module, "measured_support", remembered)
+    monkeypatch.setattr(row_module, "labelling_support", as_tested)
+
+
+def test_a_row_labelling_the_image_cannot_tell_apart_drops_the_image(
+    small_view, tmp_path, monkeypatch
+):
+    _tied_rows(monkeypatch)
+    verdict = _verdict(small_view, small_view[0].cam_from_world[0])
+    assert verdict.ambiguous
+    assert verdict.message.startswith("row labelling ambiguous: rows moved by [-1, 1]")
+    # Detection skips such an image, and says why (the labelling tested measured here).
+    import recon.detect_image as detect_module
+
+    real = detect_module.row_verdict
+    monkeypatch.setattr(detect_module, "row_verdict", lambda *args: real(*args[:-1], measured=None))
+    scene, _ = small_view
+    path = tmp_path / scene.image_names[0]
+    path.write_bytes(render_image(scene, 0))
+    result = detect_image(
+        path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[0],
+        config_for(scene),
+    )  # fmt: skip
+    assert result.skipped.startswith("row labelling ambiguous"), result.skipped
+    assert len(result.observations) == 0
+
+
+def test_detection_from_a_start_a_row_across_gives_the_true_ids(small_view, tmp_path, monkeypatch):
+    # The coarse pose a row across: detection measures the grid there, the row test
+    # moves it back, and the columns are tested again under the rows taken (without the
+    # row test: 12 corners reported, every id wrong).
+    import recon.detect_image as detect_module
+    from recon.coarse_pose import CoarsePose
+
+    scene, _ = small_view
+    off = _row_off(scene, 1)
+    monkeypatch.setattr(detect_module, "coarse_pose", lambda *args: CoarsePose(off, 0.0))
+    verdicts = []
+    real = detect_module.row_verdict
+
+    def spied(*args, **kwargs):
+        verdicts.append(real(*args, **kwargs))
+        return verdicts[-1]
+
+    monkeypatch.setattr(detect_module, "row_verdict", spied)
+    path = tmp_path / scene.image_names[0]
+    path.write_bytes(render_image(scene, 0))
+    result = detect_image(
+        path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[0],
+        config_for(scene),
+    )  # fmt: skip
+    assert not result.skipped, result.skipped
+    assert [v.shift for v in verdicts] == [1]
+    got = score(scene, 0, result.observations)
+    assert got["wrong"] == 0
+    assert len(got["errs"]) >= 0.95 * got["visible"]
+    assert np.median(got["errs"]) < 0.15
