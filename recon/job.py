@@ -38,7 +38,7 @@ CACHE_VERSION = 4  # bump when the cache's format changes (2: alternatives, 3: s
 _DETECTOR_MODULES = (
     "camera", "chamfer_fit", "checks", "clicks", "coarse_pose", "column_check", "cross_check",
     "design", "detect_image", "files", "lattice_evidence", "lattice_fit", "lattice_labels",
-    "measure_pass", "no_prior", "predict", "robust_pnp", "transforms",
+    "measure_pass", "no_prior", "predict", "robust_pnp", "row_check", "transforms",
 )  # fmt: skip
 
 
