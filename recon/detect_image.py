@@ -432,7 +432,8 @@ def _from_prior(
     config: DetectConfig, name: str,
 ) -> tuple[Rigid3, Prediction, CornerMeasurements] | _Tied | str:  # fmt: skip
     """Give the measuring passes' result from a drone prior, the column offset tested
-    (each tied labelling's where the image and the prior cannot tell them apart)."""
+    (each tied labelling's where the image and the prior cannot tell them apart) and the
+    rows (recon.row_check)."""
     coarse_config = replace(config.coarse, prior_sigma_m=config.prior_sigma_m)
     coarse = coarse_pose(grey.reduced, grey.factor, camera, design, prior, coarse_config)
     if coarse.pose is None:

@@ -172,9 +172,11 @@ def row_verdict(
         start, _ = pose_without_start(camera, points_m, uv_px[keep], config.huber_px)
         if start is None or np.linalg.norm(start.centre() - centre) / sigma >= limit:
             continue
-        support[shift] = labelling_support(
+        moved = labelling_support(
             image, camera, design, start, noise, config, predict_config, corner_config
         )
+        if moved.pose is not None:  # a labelling whose corners give no pose is not one
+            support[shift] = moved
 
     def beyond(s: LabellingSupport) -> float:
         return _shown_beyond_rims(
