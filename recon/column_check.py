@@ -78,6 +78,10 @@ class ColumnConfig:
     min_margin: float = 3.0  # score (edges) by which the best offset must win ...
     noise_z: float = 2.0  # ... or this many sqrt(edges not shown + 1), the larger
     min_count: int = 8  # corners the best offset must explain at all
+    # ... and the share of its predicted facet edges the image must show (a score above
+    # 0): the presets' views show 60 to 98 %; survey views read on a pose 22 to 30 px
+    # off, every id wrong, showed less than half.
+    min_shown_share: float = 0.5
     prior_sigmas: float = 3.0  # an offset this many prior sigmas off is ruled out ...
     # ... and the image is skipped when the labelling it supports is this many sigmas
     # from the prior itself (a wrong labelling the search reached, not the drone's).
@@ -94,13 +98,14 @@ class ColumnConfig:
             or min(self.huber_px, self.agree_px, self.noise_z, self.prior_sigmas) <= 0
             or self.min_margin < 0
             or self.min_count < 1
+            or not 0 <= self.min_shown_share < 1
             or self.max_prior_sigmas < self.prior_sigmas
             or self.row_shifts < 0
         ):
             raise ValueError(
                 "columns: shifts and min_count must be >= 1; search_px, huber_px, agree_px,"
                 " noise_z and prior_sigmas > 0; min_margin >= 0; max_prior_sigmas >="
-                " prior_sigmas; row_shifts >= 0"
+                " prior_sigmas; row_shifts >= 0; 0 <= min_shown_share < 1"
             )
 
 
@@ -527,6 +532,13 @@ def column_verdict(
             shift, counts, True,
             f"grid not confirmed: no column offset explains more than {max(counts.values())}"
             " corners", scores, offset_m,
+        )  # fmt: skip
+    shown = found.support[best].shown / max(found.support[best].edges, 1)
+    if shown < config.min_shown_share:
+        return ColumnVerdict(
+            shift, counts, True,
+            f"grid not confirmed: the best column offset shows {100 * shown:.0f} % of the"
+            " facet edges it predicts", scores, offset_m,
         )  # fmt: skip
     if found.prior_off(best) > config.max_prior_sigmas:
         # The prior is trusted to its sigma; a labelling this far from it is one the

@@ -442,6 +442,9 @@ def _from_prior(
     if isinstance(best, str):
         return best
     start, probe = best
+    off = _off_prior(probe[0], prior, config)
+    if off:
+        return off
     # Labellings are scored on whole edges: an edge cut by the border shows less of itself
     # under one labelling than another by where the border falls, not by the ids.
     whole_edges = replace(config.predict, border_edge_min_px=0.0)
@@ -463,6 +466,9 @@ def _from_prior(
         # The columns were tested under rows now moved: tested again under these. Tied
         # columns are not given for a flight to settle here (a rare image: skipped).
         log.debug("%s: grid moved by %d rows", name, rows.shift)
+        off = _off_prior(rows.pose, prior, config)
+        if off:
+            return off
         verdict = column_verdict(
             grey.full, camera, design, rows.pose, prior, config.prior_sigma_m, noise,
             config.columns, whole_edges, quick(config.corners),
@@ -478,6 +484,28 @@ def _from_prior(
         moved = moved_along_y(probe[0], verdict.offset_m)
         return _fine(grey, camera, design, moved, noise, config)
     return _report(grey, camera, design, start, noise, config, probe[2])
+
+
+def _off_prior(pose: Rigid3, prior: Rigid3, config: DetectConfig) -> str:
+    """Give why ``pose`` puts the camera too far across the trough or in height from the
+    drone's ``prior`` to be the drone's (more than the column test's ``max_prior_sigmas``
+    of ``prior_sigma_m`` on either axis), or "" when it does not.
+
+    Along the trough the column test judges (a labelling is a move along it). Across it,
+    the next collector row shows the same grid some 17 m away: a survey view from 33 m up
+    was read on it, its camera 14.5 m across from the drone's (4.8 sigmas of 3 m), every
+    id wrong.
+    """
+    offset_m = pose.centre() - prior.centre()
+    limit = config.columns.max_prior_sigmas * config.prior_sigma_m
+    if abs(offset_m[0]) <= limit and abs(offset_m[2]) <= limit:
+        return ""
+    sigmas = max(abs(offset_m[0]), abs(offset_m[2])) / config.prior_sigma_m
+    return (
+        f"the grid found puts the camera {offset_m[0]:+.1f} m across the trough and"
+        f" {offset_m[2]:+.1f} m in height from the drone's position ({sigmas:.1f} prior"
+        f" sigmas of {config.prior_sigma_m:.1f} m): another collector row?"
+    )
 
 
 def _best_start(

@@ -371,6 +371,55 @@ def test_a_labelling_far_from_the_prior_is_not_taken(monkeypatch):
     assert verdict.shift == 3
 
 
+@pytest.mark.parametrize(("shown", "confirmed"), [(99.0, False), (101.0, True)])
+def test_a_grid_that_shows_less_than_half_its_edges_is_not_confirmed(monkeypatch, shown, confirmed):
+    # Survey views read on a pose 22 to 30 px off (every id wrong) showed less than half
+    # of the edges their best labelling predicts: the image is skipped.
+    import recon.column_check as column_module
+    from recon.column_check import LabellingSupport
+    from recon.design import load_design
+
+    design = load_design("et150")
+    pose = Rigid3(np.eye(3), np.array([0.0, 0.0, 10.0]))
+
+    def fake_count(image, camera, design, moved, *args):
+        fitted = np.linalg.norm(moved.centre() - pose.centre()) < 1e-9
+        return LabellingSupport(60, 100, shown if fitted else 0.0, 200)
+
+    monkeypatch.setattr(column_module, "measured_support", lambda *a: (fake_count(*a), None))
+    verdict = column_verdict(None, None, design, pose, pose, 0.5, 1.0)
+    assert verdict.shift == 0
+    assert verdict.ambiguous != confirmed, verdict.message
+    if not confirmed:
+        assert verdict.message == (
+            "grid not confirmed: the best column offset shows 50 % of the facet edges it predicts"
+        )
+
+
+def test_a_grid_that_puts_the_camera_across_from_the_prior_is_not_taken(tmp_path, monkeypatch):
+    # The next collector row shows the same grid some 17 m across: a grid whose camera
+    # lands more than four prior sigmas across from the drone's (here 3 m at 0.5 m) is
+    # skipped, even if the image supports it.
+    import recon.detect_image as detect_module
+    from recon.coarse_pose import CoarsePose
+
+    scene = small_scene()
+    truth = scene.cam_from_world[0]
+    monkeypatch.setattr(detect_module, "coarse_pose", lambda *args: CoarsePose(truth, 0.0))
+    path = tmp_path / scene.image_names[0]
+    path.write_bytes(render_image(scene, 0))
+    config = replace(config_for(scene), prior_sigma_m=0.5)
+    for across_m, skipped in ((1.9, False), (3.0, True)):
+        prior = truth * Rigid3(np.eye(3), np.array([-across_m, 0.0, 0.0]))  # camera at +x
+        result = detect_image(path, path.name, scene.camera, scene.design, prior, config)
+        assert bool(result.skipped) == skipped, result.skipped
+        if skipped:
+            assert result.skipped.startswith("the grid found puts the camera -3.0 m across")
+            assert "(6.0 prior sigmas of 0.5 m): another collector row?" in result.skipped
+        else:
+            assert score(scene, 0, result.observations)["wrong"] == 0
+
+
 def test_evenly_spaced_columns_the_prior_cannot_rule_out_give_every_tied_labelling(
     even_collector_view,
 ):

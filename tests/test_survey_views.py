@@ -184,7 +184,7 @@ def test_a_steeply_tracked_trough_straight_down_keeps_its_rows():
 
 def test_a_far_oblique_view_is_not_read_off_its_edges():
     scene, result = _detect(FAR_OFF, 9)
-    # Every labelling tested shows fewer of its edges than it misses (column scores -24
-    # and below, rows -11 and -13): the row test finds two such labellings tied, and the
-    # image is skipped. Reading it (112 corners visible) is open.
+    # The best labelling the column test scores shows 48 % of the edges it predicts: the
+    # grid is not confirmed, and the image is skipped. Reading it (112 corners visible)
+    # is open.
     assert _wrong(scene, 9, result) == 0
