@@ -460,23 +460,10 @@ def _from_prior(
         config.prior_sigma_m, noise, config.columns, whole_edges, quick(config.corners),
         verdict.measured,
     )  # fmt: skip
-    if rows.ambiguous:
+    if rows.message:
+        # Tied, or another row labelling is better supported: rows are not relabelled
+        # (recon.row_check), and a flight does not settle them.
         return rows.message
-    if rows.shift != 0:
-        # The columns were tested under rows now moved: tested again under these. Tied
-        # columns are not given for a flight to settle here (a rare image: skipped).
-        log.debug("%s: grid moved by %d rows", name, rows.shift)
-        off = _off_prior(rows.pose, prior, config)
-        if off:
-            return off
-        verdict = column_verdict(
-            grey.full, camera, design, rows.pose, prior, config.prior_sigma_m, noise,
-            config.columns, whole_edges, quick(config.corners),
-        )  # fmt: skip
-        if verdict.ambiguous:
-            return verdict.message
-        moved = moved_along_y(rows.pose, verdict.offset_m)
-        return _fine(grey, camera, design, moved, noise, config)
     if verdict.ambiguous:
         return _tied(grey, camera, design, start, probe, verdict, noise, config, name)
     if verdict.offset_m != 0.0:

@@ -17,11 +17,15 @@ confidences to 0.94). The column test only moves the grid along the collector. T
 labelling, fitted from those corners relabelled, scores 78 edges against 19
 (tests/test_survey_views.py).
 
-A row labelling the image cannot tell from the best (within the margin of
-:func:`recon.column_check.support_margin`) makes the image ambiguous, and it is skipped: a
-flight does not settle rows (recon.tied_ids relabels columns only). A labelling that puts
-the camera ``prior_sigmas`` further from the drone's position than the pose tested is not
-scored.
+The row test only refuses: an image whose rows another labelling explains as well (within
+the margin of :func:`recon.column_check.support_margin`) or better is skipped, and the
+grid a row across is never taken. Edges do not always tell rows apart: in another survey
+view, of two modules tracked at -42 degrees seen nearly edge on from 29 m, the grid a row
+across (its camera 9 m lower) scored 154 against 109 for the true one, which the old
+detector had measured (102 corners right); taken, it gave 89 ids wrong. Nor does a flight
+settle rows (recon.tied_ids relabels columns only). A labelling that puts the camera
+``prior_sigmas`` further across the trough or in height from the drone's position than
+the pose tested is not scored (that one was 4.2 sigmas of 3 m off, against 0.7).
 """
 
 from __future__ import annotations
@@ -64,6 +68,7 @@ class RowVerdict:
     ambiguous : bool
         Another row labelling is about as well supported.
     message : str
+        Why the image is skipped: ``ambiguous``, or ``shift`` is not 0 ("" otherwise).
     scores : dict
         Each labelling scored, keyed by its shift: facet edges shown less those not shown
         and those shown beyond the rims (edge units); for a labelling too far behind the
@@ -146,7 +151,7 @@ def row_verdict(
     """
     config = config or ColumnConfig()
     if config.row_shifts == 0 or design.n_rows < 2:
-        return RowVerdict(0, pose, False, "one row")
+        return RowVerdict(0, pose, False)  # one row, or none to test
     predict_config = predict_config or PredictConfig()
     corner_config = corner_config or CornerConfig()
     if measured is None:
@@ -155,14 +160,19 @@ def row_verdict(
         )
     base, tested = measured
     if tested is None or base.pose is None:
-        return RowVerdict(0, pose, False, "no corners to relabel")
+        return RowVerdict(0, pose, False)  # no corners to relabel
     support: dict[int, LabellingSupport] = {0: base}
     agree = tested.residual_px <= config.agree_px
     ids, uv_px = tested.pred.ids[agree], tested.meas.uv_px[agree]
     corners_m = design.corners_m()
     centre = prior.centre()
     sigma = max(prior_sigma_m, 1e-9)
-    limit = float(np.linalg.norm(base.pose.centre() - centre)) / sigma + config.prior_sigmas
+
+    def prior_off(p: Rigid3) -> float:
+        # Across the trough and in height: along it is the column test's.
+        return float(np.linalg.norm((p.centre() - centre)[[0, 2]])) / sigma
+
+    limit = prior_off(base.pose) + config.prior_sigmas
     for shift in range(-config.row_shifts, config.row_shifts + 1):
         row = ids[:, 0] + shift
         keep = (row >= 0) & (row < design.n_rows)
@@ -170,7 +180,7 @@ def row_verdict(
             continue
         points_m = corners_m[row[keep], ids[keep, 1], ids[keep, 2]]
         start, _ = pose_without_start(camera, points_m, uv_px[keep], config.huber_px)
-        if start is None or np.linalg.norm(start.centre() - centre) / sigma >= limit:
+        if start is None or prior_off(start) >= limit:
             continue
         moved = labelling_support(
             image, camera, design, start, noise, config, predict_config, corner_config
@@ -199,4 +209,9 @@ def row_verdict(
         )  # fmt: skip
     if best == 0:
         return RowVerdict(0, pose, False, "", scores)
-    return RowVerdict(best, support[best].pose, False, "", scores)
+    return RowVerdict(
+        best, support[best].pose, False,
+        f"row labelling disputed: the grid {best:+d} rows across scores {scores[best]} against"
+        f" {scores[0]} for the one measured (facet edges shown less not shown, margin"
+        f" {margin:.0f}); a grid a row across is not taken", scores,
+    )  # fmt: skip

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from detect_fixtures import config_for, score, small_scene
+from detect_fixtures import config_for, small_scene
 
 from detect.preprocess import grey_from_bytes, noise_sigma
 from recon.column_check import LabellingSupport
@@ -69,7 +69,7 @@ def test_the_true_rows_are_kept(small_view):
 
 
 @pytest.mark.parametrize("rows", [-1, 1])
-def test_a_grid_a_row_across_is_relabelled(small_view, rows):
+def test_a_grid_a_row_across_is_found_and_refused(small_view, rows):
     scene, _ = small_view
     truth = scene.cam_from_world[0]
     off = _row_off(scene, rows)
@@ -77,6 +77,9 @@ def test_a_grid_a_row_across_is_relabelled(small_view, rows):
     assert np.linalg.norm(off.centre() - truth.centre()) > 0.3
     verdict = _verdict(small_view, off)
     assert verdict.shift == rows and not verdict.ambiguous, verdict.message
+    assert verdict.message.startswith(f"row labelling disputed: the grid {rows:+d} rows across")
+    assert verdict.message.endswith("a grid a row across is not taken")
+    # What it found is the truth's grid.
     corners = scene.design.corners_m().reshape(-1, 3)
     moved_px = np.linalg.norm(
         scene.camera.project_world(corners, verdict.pose)
@@ -137,33 +140,22 @@ def test_a_row_labelling_the_image_cannot_tell_apart_drops_the_image(
     assert len(result.observations) == 0
 
 
-def test_detection_from_a_start_a_row_across_gives_the_true_ids(small_view, tmp_path, monkeypatch):
-    # The coarse pose a row across: detection measures the grid there, the row test
-    # moves it back, and the columns are tested again under the rows taken (without the
-    # row test: 12 corners reported, every id wrong).
+def test_detection_from_a_start_a_row_across_is_skipped(small_view, tmp_path, monkeypatch):
+    # The coarse pose a row across: detection measures the grid there, and the row test
+    # finds the true one better supported. A row across is not taken (in a survey view
+    # seen nearly edge on, the grid taken so was the wrong one): the image is skipped
+    # (without the row test: 12 corners reported, every id wrong).
     import recon.detect_image as detect_module
     from recon.coarse_pose import CoarsePose
 
     scene, _ = small_view
     off = _row_off(scene, 1)
     monkeypatch.setattr(detect_module, "coarse_pose", lambda *args: CoarsePose(off, 0.0))
-    verdicts = []
-    real = detect_module.row_verdict
-
-    def spied(*args, **kwargs):
-        verdicts.append(real(*args, **kwargs))
-        return verdicts[-1]
-
-    monkeypatch.setattr(detect_module, "row_verdict", spied)
     path = tmp_path / scene.image_names[0]
     path.write_bytes(render_image(scene, 0))
     result = detect_image(
         path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[0],
         config_for(scene),
     )  # fmt: skip
-    assert not result.skipped, result.skipped
-    assert [v.shift for v in verdicts] == [1]
-    got = score(scene, 0, result.observations)
-    assert got["wrong"] == 0
-    assert len(got["errs"]) >= 0.95 * got["visible"]
-    assert np.median(got["errs"]) < 0.15
+    assert result.skipped.startswith("row labelling disputed: the grid +1 rows across")
+    assert len(result.observations) == 0

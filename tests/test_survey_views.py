@@ -174,12 +174,14 @@ def test_a_collector_a_module_off_is_not_taken(caplog):
 
 def test_a_steeply_tracked_trough_straight_down_keeps_its_rows():
     scene, result = _detect(ROW_OFF, 5)
-    # The grid a row across is moved back by the row test (recon.row_check): 72 corners
-    # of the 82 visible, every id right; without it, 30 corners, every id wrong.
+    # The row test (recon.row_check) finds the true grid, a row across from the one
+    # measured, better supported, and the image is skipped; without it, 30 corners were
+    # reported, every id wrong. (Taken, the true grid gave 72 corners of the 82 visible,
+    # all right; taking a row across is not safe: see the row test.)
     visible = sum(c["visible"] for c in corner_truth(scene, 5))
     assert visible == 82
     assert _wrong(scene, 5, result) == 0
-    assert result.skipped.startswith("row labelling ambiguous") or len(result.observations) >= 60
+    assert result.skipped.startswith("row labelling disputed: the grid +1 rows across")
 
 
 def test_a_far_oblique_view_is_not_read_off_its_edges():
