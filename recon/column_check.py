@@ -135,7 +135,7 @@ class ColumnVerdict:
         (``offset_m`` first), when every labelling the prior allows was scored.
     measured : (LabellingSupport, Pass) or None
         The best labelling's support (its edges beyond the ends not counted) and its last
-        measuring pass, when a verdict keeps or ties it.
+        measuring pass, when a verdict keeps or ties it (recon.row_check starts there).
     """
 
     shift: int
@@ -145,9 +145,7 @@ class ColumnVerdict:
     scores: dict[float, float] = field(default_factory=dict)
     offset_m: float = 0.0
     tied_offsets_m: tuple[float, ...] = ()  # for a flight to settle (recon.tied_ids)
-    # The best labelling's support and its last measuring pass (the row test starts from
-    # them, recon.row_check): None where it was not measured.
-    measured: tuple[LabellingSupport, Pass] | None = None
+    measured: tuple[LabellingSupport, Pass] | None = None  # for the row test
 
 
 def column_pitch_m(design: TroughDesign) -> float:
@@ -166,6 +164,13 @@ def moved_along_y(pose: Rigid3, offset_m: float) -> Rigid3:
     """Give ``pose`` with the design moved by ``offset_m`` along its y axis (the camera's
     centre moves by ``-offset_m``)."""
     return pose * Rigid3(np.eye(3), np.array([0.0, offset_m, 0.0]))
+
+
+def across_axis_m(pose: Rigid3, prior: Rigid3) -> float:
+    """Give how far (m) ``pose`` puts the camera from ``prior``'s across the trough's
+    axis: in the plane normal to y, whatever the tracking angle (along y is the column
+    test's)."""
+    return float(np.linalg.norm((pose.centre() - prior.centre())[[0, 2]]))
 
 
 def relabel_moves_m(design: TroughDesign) -> np.ndarray:
@@ -217,7 +222,8 @@ class LabellingSupport:
     shown: float  # facet edges the image shows (sum of each edge's share of profiles)
     edges: int  # facet edges predicted (two per corner)
     # Facet edges the image shows where the labelling puts none: in the columns just
-    # beyond the collector's ends (a labelling a module off leaves a real module there).
+    # beyond the collector's ends (a labelling a module off leaves a real module there),
+    # or for the row test in the rows beyond the rims (recon.row_check).
     # None until measured (only labellings that can lead are: it only lowers a score).
     beyond: float | None = 0.0
     pose: Rigid3 | None = None  # the refitted cam_from_world (None: no refit)
@@ -537,8 +543,9 @@ def column_verdict(
     if shown < config.min_shown_share:
         return ColumnVerdict(
             shift, counts, True,
-            f"grid not confirmed: the best column offset shows {100 * shown:.0f} % of the"
-            " facet edges it predicts", scores, offset_m,
+            f"grid not confirmed: the best column offset shows {100 * shown:.1f} % of the"
+            f" facet edges it predicts ({100 * config.min_shown_share:.0f} % needed)", scores,
+            offset_m,
         )  # fmt: skip
     if found.prior_off(best) > config.max_prior_sigmas:
         # The prior is trusted to its sigma; a labelling this far from it is one the

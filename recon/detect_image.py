@@ -14,7 +14,9 @@ Pipeline (reference study, with the prediction method as the main path):
 3. with a drone prior, the column offset: the grid relabelled by whole columns, each
    labelling scored by the facet edges it explains (recon.column_check), from the pose of
    the last pass read without its long stretch (that is read once, for the labelling
-   kept); ambiguous images are dropped;
+   kept); then the rows, the grid relabelled by a row across (recon.row_check); ambiguous
+   images are dropped, and so are grids whose camera lands more than four prior sigmas
+   from the drone's across the trough's axis (another collector row's);
 4. acceptance (enough corners agree with the pose, RMS bounded) and a calibrated
    confidence per corner (detect.confidence); corners far from the pose's reprojection
    are reported missing, never moved there; those and the corners not found get a second
@@ -52,6 +54,7 @@ from recon.coarse_pose import CoarseConfig, coarse_pose
 from recon.column_check import (
     ColumnConfig,
     ColumnVerdict,
+    across_axis_m,
     column_pitch_m,
     column_verdict,
     moved_along_y,
@@ -474,24 +477,22 @@ def _from_prior(
 
 
 def _off_prior(pose: Rigid3, prior: Rigid3, config: DetectConfig) -> str:
-    """Give why ``pose`` puts the camera too far across the trough or in height from the
+    """Give why ``pose`` puts the camera too far across the trough's axis from the
     drone's ``prior`` to be the drone's (more than the column test's ``max_prior_sigmas``
-    of ``prior_sigma_m`` on either axis), or "" when it does not.
+    of ``prior_sigma_m``), or "" when it does not.
 
-    Along the trough the column test judges (a labelling is a move along it). Across it,
-    the next collector row shows the same grid some 17 m away: a survey view from 33 m up
-    was read on it, its camera 14.5 m across from the drone's (4.8 sigmas of 3 m), every
-    id wrong.
+    Along the axis the column test judges (a labelling is a move along it). Across it, the
+    next collector row shows the same grid some 17 m away: a survey view from 33 m up was
+    read on it, its camera 14.9 m across from the drone's (5.0 sigmas of 3 m), every id
+    wrong.
     """
-    offset_m = pose.centre() - prior.centre()
-    limit = config.columns.max_prior_sigmas * config.prior_sigma_m
-    if abs(offset_m[0]) <= limit and abs(offset_m[2]) <= limit:
+    off_m = across_axis_m(pose, prior)
+    if off_m <= config.columns.max_prior_sigmas * config.prior_sigma_m:
         return ""
-    sigmas = max(abs(offset_m[0]), abs(offset_m[2])) / config.prior_sigma_m
     return (
-        f"the grid found puts the camera {offset_m[0]:+.1f} m across the trough and"
-        f" {offset_m[2]:+.1f} m in height from the drone's position ({sigmas:.1f} prior"
-        f" sigmas of {config.prior_sigma_m:.1f} m): another collector row?"
+        f"the grid found puts the camera {off_m:.1f} m from the drone's position across the"
+        f" trough's axis ({off_m / config.prior_sigma_m:.1f} prior sigmas of"
+        f" {config.prior_sigma_m:.1f} m): another collector row?"
     )
 
 

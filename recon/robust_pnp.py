@@ -1,4 +1,5 @@
-"""Camera pose from measured facet corners, starting from a pose that is already close.
+"""Camera pose from measured facet corners: refined from a pose that is already close,
+or with no start at all (SQPnP first).
 
 Detection always has a pose within a few pixels (the coarse search or the previous pass),
 so the pose is refined from that start instead of by RANSAC: OpenCV's SQPNP RANSAC fails

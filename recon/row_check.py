@@ -40,6 +40,7 @@ from recon.camera import Camera
 from recon.column_check import (
     ColumnConfig,
     LabellingSupport,
+    across_axis_m,
     labelling_support,
     leading,
     measured_support,
@@ -64,15 +65,16 @@ class RowVerdict:
         Rows by which the best labelling relabels the pose tested: what that pose calls
         row r is row r + ``shift`` (0: the pose is right).
     pose : Rigid3
-        ``cam_from_world`` under that labelling (the pose tested when ``shift`` is 0).
+        ``cam_from_world`` under that labelling, refitted (the pose tested when ``shift``
+        is 0).
     ambiguous : bool
         Another row labelling is about as well supported.
     message : str
         Why the image is skipped: ``ambiguous``, or ``shift`` is not 0 ("" otherwise).
     scores : dict
         Each labelling scored, keyed by its shift: facet edges shown less those not shown
-        and those shown beyond the rims (edge units); for a labelling too far behind the
-        best to need the last, measured, an upper bound.
+        and those shown beyond the rims (edge units). The last are measured only for the
+        labellings that can lead: a labelling far behind keeps an upper bound.
     """
 
     shift: int
@@ -100,8 +102,8 @@ def _shown_beyond_rims(
     """Give how much of the facet edges of the rows beyond the rims (``row_shifts`` each
     side) the image shows under ``pose``.
 
-    The corners of those rows on the rim itself are left out: they are the rim's corners,
-    whose edge along the rim the image shows under any labelling.
+    Of those rows' corners on the rim itself (the rim's corners), only the edge into the
+    row beyond counts: their edge along the rim the image shows under any labelling.
     """
     rows = config.row_shifts
     pred = predict(camera, extended_rows(design, rows), pose, predict_config)
@@ -109,13 +111,15 @@ def _shown_beyond_rims(
     ix = np.asarray(CORNER_EDGE_INDEX)[pred.ids[:, 2], 0]  # 0: the corner at the row's low x
     beyond = (row < rows) | (row >= rows + design.n_rows)
     on_rim = ((row == rows - 1) & (ix == 1)) | ((row == rows + design.n_rows) & (ix == 0))
-    chosen = np.flatnonzero(beyond & ~on_rim)
+    chosen = np.flatnonzero(beyond)
     if not len(chosen):
         return 0.0
     meas = refine_corners(
         image, pred.query.subset(chosen), min(config.search_px), noise, corner_config
     )
-    return float(meas.edge_support.sum())
+    shown = meas.edge_support.copy()  # (K, 2): edge 0 along y, edge 1 along x
+    shown[on_rim[chosen], 0] = 0.0
+    return float(shown.sum())
 
 
 def row_verdict(
@@ -137,17 +141,28 @@ def row_verdict(
     ----------
     image : (H, W) uint8 ndarray
         Full-resolution grey image.
+    camera : Camera
+    design : TroughDesign
     pose : Rigid3
         ``cam_from_world`` fitted to measured corners (sub-pixel), its columns tested.
     prior : Rigid3
         The drone's ``cam_from_world``.
     prior_sigma_m : float
         What the prior's position is trusted to (1 sigma, m).
-    config : ColumnConfig
+    noise : float
+        The image's pixel noise (grey levels, detect.preprocess.noise_sigma).
+    config : ColumnConfig, optional
         ``row_shifts`` and how a labelling is measured and scored.
+    predict_config, corner_config : optional
+        How corners are predicted and measured for a labelling's score.
     measured : (LabellingSupport, Pass), optional
         ``pose``'s support and last measuring pass as ``measured_support`` gives them,
         when known (the column test's for the labelling it keeps): not measured again.
+
+    Returns
+    -------
+    RowVerdict
+        Its ``message`` says why the image is to be skipped ("" when it is not).
     """
     config = config or ColumnConfig()
     if config.row_shifts == 0 or design.n_rows < 2:
@@ -165,12 +180,10 @@ def row_verdict(
     agree = tested.residual_px <= config.agree_px
     ids, uv_px = tested.pred.ids[agree], tested.meas.uv_px[agree]
     corners_m = design.corners_m()
-    centre = prior.centre()
     sigma = max(prior_sigma_m, 1e-9)
 
     def prior_off(p: Rigid3) -> float:
-        # Across the trough and in height: along it is the column test's.
-        return float(np.linalg.norm((p.centre() - centre)[[0, 2]])) / sigma
+        return across_axis_m(p, prior) / sigma
 
     limit = prior_off(base.pose) + config.prior_sigmas
     for shift in range(-config.row_shifts, config.row_shifts + 1):
@@ -202,7 +215,7 @@ def row_verdict(
     )
     if tied:
         return RowVerdict(
-            best, pose, True,
+            best, pose if best == 0 else support[best].pose, True,
             f"row labelling ambiguous: rows moved by {tied} score {[scores[k] for k in tied]}"
             f" against {scores[best]} for {best:+d} (facet edges shown less not shown,"
             f" margin {margin:.0f})", scores,
@@ -211,7 +224,8 @@ def row_verdict(
         return RowVerdict(0, pose, False, "", scores)
     return RowVerdict(
         best, support[best].pose, False,
-        f"row labelling disputed: the grid {best:+d} rows across scores {scores[best]} against"
+        f"row labelling disputed: the grid {best:+d} row{'s' if abs(best) > 1 else ''} across"
+        f" scores {scores[best]} against"
         f" {scores[0]} for the one measured (facet edges shown less not shown, margin"
         f" {margin:.0f}); a grid a row across is not taken", scores,
     )  # fmt: skip

@@ -106,7 +106,7 @@ def test_clicks_with_a_wrong_id_are_refused():
     )  # fmt: skip
     seed = pose_from_clicks(scene.camera, scene.design, swapped)
     assert seed.pose is None
-    assert "disagree" in seed.message or "behind" in seed.message
+    assert "disagree" in seed.message or "in front of the camera" in seed.message
 
 
 def test_clicks_file_naming_a_facet_not_in_the_design(tmp_path):

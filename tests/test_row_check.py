@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from detect_fixtures import config_for, small_scene
 
 from detect.preprocess import grey_from_bytes, noise_sigma
-from recon.column_check import LabellingSupport
+from recon.column_check import ColumnConfig, LabellingSupport
 from recon.design import CORNER_EDGE_INDEX, load_design
 from recon.detect_image import detect_image
+from recon.predict import PredictConfig, predict
 from recon.robust_pnp import pose_without_start
 from recon.row_check import extended_rows, row_verdict
 from recon.transforms import Rigid3
@@ -31,7 +34,10 @@ def test_extended_rows_continue_the_parabola_beyond_each_rim():
     # On the parabola continued.
     c = wider.corners_m()
     np.testing.assert_allclose(c[..., 2], c[..., 0] ** 2 / (4 * design.focal_length_m))
-    assert CORNER_EDGE_INDEX[0][0] in (0, 1)
+    # The rim corners of the rows beyond are the rim's: what _shown_beyond_rims leaves
+    # out of their edges assumes corner k's x is x_edges[:, CORNER_EDGE_INDEX[k][0]].
+    for k, (ix, _) in enumerate(CORNER_EDGE_INDEX):
+        np.testing.assert_array_equal(c[:, 0, k, 0], x[:, ix])
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +83,7 @@ def test_a_grid_a_row_across_is_found_and_refused(small_view, rows):
     assert np.linalg.norm(off.centre() - truth.centre()) > 0.3
     verdict = _verdict(small_view, off)
     assert verdict.shift == rows and not verdict.ambiguous, verdict.message
-    assert verdict.message.startswith(f"row labelling disputed: the grid {rows:+d} rows across")
+    assert verdict.message.startswith(f"row labelling disputed: the grid {rows:+d} row across")
     assert verdict.message.endswith("a grid a row across is not taken")
     # What it found is the truth's grid.
     corners = scene.design.corners_m().reshape(-1, 3)
@@ -157,5 +163,37 @@ def test_detection_from_a_start_a_row_across_is_skipped(small_view, tmp_path, mo
         path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[0],
         config_for(scene),
     )  # fmt: skip
-    assert result.skipped.startswith("row labelling disputed: the grid +1 rows across")
+    assert result.skipped.startswith("row labelling disputed: the grid +1 row across")
     assert len(result.observations) == 0
+
+
+def test_the_rows_beyond_the_rims_count_their_edges_but_the_rims_own(small_view, monkeypatch):
+    # What the image shows beyond the rims is what a labelling a row off leaves
+    # unlabelled: every edge of the rows beyond, except the rim's own line (the edge along
+    # y of their corners on the rim), which the image shows under any labelling. Every
+    # edge measured is made fully shown, so the count is of the edges counted.
+    import recon.row_check as row_module
+
+    scene, grey = small_view
+    pose = scene.cam_from_world[0]
+    asked = []
+
+    def every_edge_shown(image, query, *args):
+        asked.append(query)
+        return SimpleNamespace(edge_support=np.ones((len(query.uv_px), 2)))
+
+    monkeypatch.setattr(row_module, "refine_corners", every_edge_shown)
+    shown = row_module._shown_beyond_rims(
+        grey.full, scene.camera, scene.design, pose, 1.0, ColumnConfig(), PredictConfig(),
+        config_for(scene).corners,
+    )  # fmt: skip
+    wider = extended_rows(scene.design, 1)
+    pred = predict(scene.camera, wider, pose, PredictConfig())
+    row = pred.ids[:, 0]
+    beyond = (row == 0) | (row == wider.n_rows - 1)
+    ix = np.asarray(CORNER_EDGE_INDEX)[pred.ids[:, 2], 0]
+    on_rim = beyond & (((row == 0) & (ix == 1)) | ((row == wider.n_rows - 1) & (ix == 0)))
+    (query,) = asked
+    np.testing.assert_array_equal(query.uv_px, pred.query.uv_px[beyond])
+    assert 0 < on_rim.sum() <= beyond.sum()  # this view predicts only their rim corners
+    assert shown == 2 * beyond.sum() - on_rim.sum()

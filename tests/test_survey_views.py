@@ -3,8 +3,8 @@
 A fuzz campaign (168 random scenes, 498 views with the drone's prior: heights, headings,
 tilts, tracking angles, suns, priors and collector lengths drawn at random; pictures at
 half the 20 MP camera's resolution) found these. Each scene is written out as drawn, and
-one view of it is rendered and detected with its prior. The ones still failing are
-skipped, with what goes wrong.
+one view of it is rendered and detected with its prior. Each must give no wrong id: its
+corners right, or the image skipped for the reason it states.
 """
 
 from __future__ import annotations
@@ -172,7 +172,7 @@ def test_a_collector_a_module_off_is_not_taken(caplog):
     assert result.skipped.startswith("column offset ambiguous") or len(result.observations) >= 100
 
 
-def test_a_steeply_tracked_trough_straight_down_keeps_its_rows():
+def test_a_steeply_tracked_trough_straight_down_read_a_row_across_is_skipped():
     scene, result = _detect(ROW_OFF, 5)
     # The row test (recon.row_check) finds the true grid, a row across from the one
     # measured, better supported, and the image is skipped; without it, 30 corners were
@@ -181,7 +181,7 @@ def test_a_steeply_tracked_trough_straight_down_keeps_its_rows():
     visible = sum(c["visible"] for c in corner_truth(scene, 5))
     assert visible == 82
     assert _wrong(scene, 5, result) == 0
-    assert result.skipped.startswith("row labelling disputed: the grid +1 rows across")
+    assert result.skipped.startswith("row labelling disputed: the grid +1 row across")
 
 
 def test_a_far_oblique_view_is_not_read_off_its_edges():
@@ -190,3 +190,4 @@ def test_a_far_oblique_view_is_not_read_off_its_edges():
     # grid is not confirmed, and the image is skipped. Reading it (112 corners visible)
     # is open.
     assert _wrong(scene, 9, result) == 0
+    assert result.skipped.startswith("grid not confirmed: the best column offset shows 4")
