@@ -392,7 +392,8 @@ def test_a_grid_that_shows_less_than_half_its_edges_is_not_confirmed(monkeypatch
     assert verdict.ambiguous != confirmed, verdict.message
     if not confirmed:
         assert verdict.message == (
-            "grid not confirmed: the best column offset shows 50 % of the facet edges it predicts"
+            "grid not confirmed: the best column offset shows 49.5 % of the facet edges it"
+            " predicts (50 % needed)"
         )
 
 
@@ -409,14 +410,25 @@ def test_a_grid_that_puts_the_camera_across_from_the_prior_is_not_taken(tmp_path
     path = tmp_path / scene.image_names[0]
     path.write_bytes(render_image(scene, 0))
     config = replace(config_for(scene), prior_sigma_m=0.5)
-    for across_m, skipped in ((1.9, False), (3.0, True)):
-        prior = truth * Rigid3(np.eye(3), np.array([-across_m, 0.0, 0.0]))  # camera at +x
+    # The prior's camera moved across the axis: along x, along z (the trough frame turns
+    # with the tracking angle, and the next row lies along both), or along y only (the
+    # column test's).
+    for move_m, skipped in (
+        ((1.9, 0.0, 0.0), False), ((3.0, 0.0, 0.0), True), ((1.3, 0.0, -1.3), False),
+        ((0.0, 0.0, 3.0), True), ((2.0, 0.0, 2.0), True), ((0.0, 1.9, 0.0), False),
+    ):  # fmt: skip
+        prior = truth * Rigid3(np.eye(3), -np.array(move_m))  # the camera moved by move_m
         result = detect_image(path, path.name, scene.camera, scene.design, prior, config)
-        assert bool(result.skipped) == skipped, result.skipped
+        assert ("another collector row?" in result.skipped) == skipped, result.skipped
         if skipped:
-            assert result.skipped.startswith("the grid found puts the camera -3.0 m across")
-            assert "(6.0 prior sigmas of 0.5 m): another collector row?" in result.skipped
+            across = np.hypot(move_m[0], move_m[2])
+            assert result.skipped == (
+                f"the grid found puts the camera {across:.1f} m from the drone's position"
+                f" across the trough's axis ({across / 0.5:.1f} prior sigmas of 0.5 m):"
+                " another collector row?"
+            )
         else:
+            assert not result.skipped, result.skipped
             assert score(scene, 0, result.observations)["wrong"] == 0
 
 
