@@ -143,6 +143,77 @@ FAR_OFF = {
 }
 
 
+# Two modules seen nearly edge on from 29 m, tracked at -42 degrees: the grid a row across
+# (its camera 9 m lower) explains more of the edges (154 against 109) than the true grid,
+# which is read right (102 corners). A row test that took the better-scored row labelling
+# gave 89 ids wrong at confidences to 0.99.
+EDGE_ON = {
+    "name": "survey-edge-on",
+    "design": "et150",
+    "modules": 2,
+    "seed": 311290,
+    "errors": _ERRORS,
+    "flight": {
+        "pattern": "lawnmower",
+        "views": 16,
+        "altitude_m": [28.89, 28.89],
+        "passes_x_m": [0.38],
+        "pitch_deg": 17.4,
+        "yaw_deg": 99.9,
+        "look_jitter_m": 0.271,
+        "prior_position_sigma_m": 2.98,
+        "prior_angle_sigma_deg": 1.56,
+    },
+    "camera": _CAMERA,
+    "conditions": {
+        "sun_elevation_deg": 42.7,
+        "sun_azimuth_deg": 91.3,
+        "tracking_angle_deg": -42.4,
+        "soiling": 0.124,
+        "vignetting": 0.336,
+        "blur_px": 0.67,
+        "noise": 0.027,
+        "shot_noise": 0.0115,
+        "jpeg_quality": 80,
+    },
+}
+
+# Three modules straight down from 33 m, the next collector row either side: the grid was
+# read on the next row, its camera 14.9 m across from the drone's (31 ids wrong, 1011 px
+# off, at confidences to 0.91).
+NEXT_ROW = {
+    "name": "survey-next-row",
+    "design": "et150",
+    "modules": 3,
+    "seed": 421380,
+    "errors": _ERRORS,
+    "flight": {
+        "pattern": "lawnmower",
+        "views": 16,
+        "altitude_m": [32.57, 33.5],
+        "passes_x_m": [-3.43],
+        "pitch_deg": 0.4,
+        "yaw_deg": 38.0,
+        "look_jitter_m": 0.105,
+        "prior_position_sigma_m": 1.26,
+        "prior_angle_sigma_deg": 0.72,
+    },
+    "camera": _CAMERA,
+    "conditions": {
+        "sun_elevation_deg": 23.0,
+        "sun_azimuth_deg": -152.5,
+        "tracking_angle_deg": -19.3,
+        "soiling": 0.061,
+        "vignetting": 0.125,
+        "blur_px": 0.94,
+        "noise": 0.0136,
+        "shot_noise": 0.0188,
+        "jpeg_quality": 92,
+        "neighbour_rows": 1,
+    },
+}
+
+
 def _detect(data: dict, view: int):
     scene = build_scene(scene_from_dict(data))
     grey = grey_from_bytes(render_image(scene, view), scene.image_names[view])
@@ -191,3 +262,17 @@ def test_a_far_oblique_view_is_not_read_off_its_edges():
     # is open.
     assert _wrong(scene, 9, result) == 0
     assert result.skipped.startswith("grid not confirmed: the best column offset shows 4")
+
+
+def test_a_trough_seen_edge_on_keeps_the_rows_it_reads():
+    scene, result = _detect(EDGE_ON, 3)
+    assert _wrong(scene, 3, result) == 0
+    assert not result.skipped, result.skipped
+    assert 95 <= len(result.observations) <= sum(c["visible"] for c in corner_truth(scene, 3))
+
+
+def test_a_grid_read_on_the_next_collector_row_is_not_taken():
+    scene, result = _detect(NEXT_ROW, 0)
+    assert _wrong(scene, 0, result) == 0
+    assert result.skipped.startswith("the grid found puts the camera 14.9 m"), result.skipped
+    assert result.skipped.endswith("another collector row?")
