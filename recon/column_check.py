@@ -47,6 +47,12 @@ against 79; with these it scores 38 against 72, and the true grid is taken
 moved by a relabelling's move, module gaps included: drawn at the facet pitch, they sat
 a module gap off the module left out, and the grid a module along still scored 60 (the
 image left ambiguous).
+
+A grid is confirmed only if its best labelling shows at least half of the facet edges it
+predicts (``min_shown_share``): random survey views read on a pose 22 to 30 px off, whose
+corners still agreed with it (PnP RMS 0.7 px, every id wrong), showed 46 to 48 %; the
+presets' views show 60 to 98 %. Four views read right showed 43 to 49 % too, and are
+skipped with them. The rows are tested after the columns (recon.row_check).
 """
 
 from __future__ import annotations
@@ -84,7 +90,8 @@ class ColumnConfig:
     min_shown_share: float = 0.5
     prior_sigmas: float = 3.0  # an offset this many prior sigmas off is ruled out ...
     # ... and the image is skipped when the labelling it supports is this many sigmas
-    # from the prior itself (a wrong labelling the search reached, not the drone's).
+    # from the prior itself (a wrong labelling the search reached, not the drone's), along
+    # the trough's axis here and across it in recon.detect_image.
     max_prior_sigmas: float = 4.0
     # Rows: every relabelling across the aperture by this many rows or fewer is scored
     # too, the same way (recon.row_check; 0: none).

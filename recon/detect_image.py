@@ -99,7 +99,8 @@ class DetectConfig:
     min_found_share: float = 0.3  # of predicted corners (many may be hidden by the receiver)
     min_corners: int = 8  # agreeing with the pose, to trust it
     # What the drone's position prior is good to, 1 sigma per axis (consumer GNSS: metres):
-    # the coarse search's reach and the column test's tie-break both take it from here.
+    # the coarse search's reach, the column and row tests' tie-breaks and the refusal of a
+    # grid far from the prior across the trough's axis (_off_prior) all take it from here.
     prior_sigma_m: float = 3.0
     columns: ColumnConfig = field(default_factory=ColumnConfig)
     # Corners below are not reported, nor those whose standard error is above

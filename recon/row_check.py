@@ -14,7 +14,7 @@ A random survey's view straight down on one module tracked at 47 degrees, its pr
 off, was measured a row across: the outer row, seen edge on, gave little either way, and
 the grid a row off had found its corners on the three others (30 corners, every id wrong,
 confidences to 0.94). The column test only moves the grid along the collector. The true
-labelling, fitted from those corners relabelled, scores 78 edges against 19
+labelling, fitted from those corners relabelled, scores 78 edges against 21
 (tests/test_survey_views.py).
 
 The row test only refuses: an image whose rows another labelling explains as well (within
@@ -24,8 +24,8 @@ view, of two modules tracked at -42 degrees seen nearly edge on from 29 m, the g
 across (its camera 9 m lower) scored 154 against 109 for the true one, which the old
 detector had measured (102 corners right); taken, it gave 89 ids wrong. Nor does a flight
 settle rows (recon.tied_ids relabels columns only). A labelling that puts the camera
-``prior_sigmas`` further across the trough or in height from the drone's position than
-the pose tested is not scored (that one was 4.2 sigmas of 3 m off, against 0.7).
+``prior_sigmas`` further from the drone's position across the trough's axis than the pose
+tested is not scored (that one was 4.2 sigmas of 3 m off, against 0.7).
 """
 
 from __future__ import annotations
@@ -214,18 +214,24 @@ def row_verdict(
         k for k in support if k != best and support[k].score > support[best].score - margin
     )
     if tied:
+        rivals = " and ".join(f"{_named(k)} {scores[k]}" for k in tied)
         return RowVerdict(
             best, pose if best == 0 else support[best].pose, True,
-            f"row labelling ambiguous: rows moved by {tied} score {[scores[k] for k in tied]}"
-            f" against {scores[best]} for {best:+d} (facet edges shown less not shown,"
-            f" margin {margin:.0f})", scores,
+            f"row labelling ambiguous: {rivals} against {_named(best)} {scores[best]}"
+            f" (facet edges shown less not shown, margin {margin:.0f})", scores,
         )  # fmt: skip
     if best == 0:
         return RowVerdict(0, pose, False, "", scores)
     return RowVerdict(
         best, support[best].pose, False,
-        f"row labelling disputed: the grid {best:+d} row{'s' if abs(best) > 1 else ''} across"
-        f" scores {scores[best]} against"
-        f" {scores[0]} for the one measured (facet edges shown less not shown, margin"
-        f" {margin:.0f}); a grid a row across is not taken", scores,
+        f"row labelling disputed: {_named(best)} scores {scores[best]} against"
+        f" {_named(0)} {scores[0]} (facet edges shown less not shown, margin {margin:.0f});"
+        " a grid a row across is not taken", scores,
     )  # fmt: skip
+
+
+def _named(shift: int) -> str:
+    """Give how a message names the labelling ``shift`` rows from the one measured."""
+    if shift == 0:
+        return "the grid measured"
+    return f"the grid {shift:+d} row{'s' if abs(shift) > 1 else ''} across"

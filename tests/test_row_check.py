@@ -129,7 +129,11 @@ def test_a_row_labelling_the_image_cannot_tell_apart_drops_the_image(
     _tied_rows(monkeypatch)
     verdict = _verdict(small_view, small_view[0].cam_from_world[0])
     assert verdict.ambiguous
-    assert verdict.message.startswith("row labelling ambiguous: rows moved by [-1, 1]")
+    # Every labelling scores alike: the nearest (the one measured) is best, the others tied.
+    assert verdict.shift == 0
+    assert verdict.message.startswith("row labelling ambiguous: the grid -1 row across ")
+    assert " and the grid +1 row across " in verdict.message
+    assert " against the grid measured " in verdict.message
     # Detection skips such an image, and says why (the labelling tested measured here).
     import recon.detect_image as detect_module
 
