@@ -48,11 +48,14 @@ moved by a relabelling's move, module gaps included: drawn at the facet pitch, t
 a module gap off the module left out, and the grid a module along still scored 60 (the
 image left ambiguous).
 
-A grid is confirmed only if its best labelling shows at least half of the facet edges it
-predicts (``min_shown_share``): random survey views read on a pose 22 to 30 px off, whose
-corners still agreed with it (PnP RMS 0.7 px, every id wrong), showed 46 to 48 %; the
-presets' views show 60 to 98 %. Four views read right showed 43 to 49 % too, and are
-skipped with them. The rows are tested after the columns (recon.row_check).
+Where the facet gaps are narrower than a pixel (``narrow_gap_px``), a grid is confirmed
+only if its best labelling shows at least half of the facet edges it predicts
+(``min_shown_share``): random survey views read on a pose 20 to 37 px off, whose corners
+still agreed with it (PnP RMS 0.7 px, every id wrong), showed 46 to 48 %, their gaps 0.5
+to 0.9 px. Views read right showed 43 to 50 % with gaps of 1.2 to 2.5 px (et150-hard
+under JPEG 95: two of its four views), and one 43 % with gaps of 0.5 px, skipped with
+them; the presets' views show 60 to 98 %. The rows are tested after the columns
+(recon.row_check).
 """
 
 from __future__ import annotations
@@ -85,9 +88,12 @@ class ColumnConfig:
     noise_z: float = 2.0  # ... or this many sqrt(edges not shown + 1), the larger
     min_count: int = 8  # corners the best offset must explain at all
     # ... and the share of its predicted facet edges the image must show (a score above
-    # 0): the presets' views show 60 to 98 %; survey views read on a pose 22 to 30 px
-    # off, every id wrong, showed less than half.
+    # 0) where the facet gaps are narrower than ``narrow_gap_px`` (median, as predicted):
+    # survey views read on a pose 20 to 37 px off, every id wrong, showed 46 to 48 % with
+    # gaps of 0.5 to 0.9 px; views read right showed 43 to 50 % with gaps of 1.2 to 2.5 px
+    # (et150-hard's, JPEG 95: 46 and 50 %), one 43 % with 0.5 px gaps.
     min_shown_share: float = 0.5
+    narrow_gap_px: float = 1.0
     prior_sigmas: float = 3.0  # an offset this many prior sigmas off is ruled out ...
     # ... and the image is skipped when the labelling it supports is this many sigmas
     # from the prior itself (a wrong labelling the search reached, not the drone's), along
@@ -106,13 +112,14 @@ class ColumnConfig:
             or self.min_margin < 0
             or self.min_count < 1
             or not 0 <= self.min_shown_share < 1
+            or self.narrow_gap_px < 0
             or self.max_prior_sigmas < self.prior_sigmas
             or self.row_shifts < 0
         ):
             raise ValueError(
                 "columns: shifts and min_count must be >= 1; search_px, huber_px, agree_px,"
                 " noise_z and prior_sigmas > 0; min_margin >= 0; max_prior_sigmas >="
-                " prior_sigmas; row_shifts >= 0; 0 <= min_shown_share < 1"
+                " prior_sigmas; row_shifts, narrow_gap_px >= 0; 0 <= min_shown_share < 1"
             )
 
 
@@ -547,12 +554,14 @@ def column_verdict(
             " corners", scores, offset_m,
         )  # fmt: skip
     shown = found.support[best].shown / max(found.support[best].edges, 1)
-    if shown < config.min_shown_share:
+    gap_px = _median_gap_px(found.passes.get(best))
+    if shown < config.min_shown_share and not gap_px >= config.narrow_gap_px:
         return ColumnVerdict(
             shift, counts, True,
             f"grid not confirmed: the best column offset shows {100 * shown:.1f} % of the"
-            f" facet edges it predicts ({100 * config.min_shown_share:.0f} % needed)", scores,
-            offset_m,
+            f" facet edges it predicts ({100 * config.min_shown_share:.0f} % needed"
+            + (f" where the gaps are {gap_px:.1f} px" if np.isfinite(gap_px) else "") + ")",
+            scores, offset_m,
         )  # fmt: skip
     if found.prior_off(best) > config.max_prior_sigmas:
         # The prior is trusted to its sigma; a labelling this far from it is one the
@@ -580,6 +589,16 @@ def column_verdict(
         f" shown, margin {margin:.0f}), and the prior ({prior_sigma_m:.1f} m) cannot tell"
         " them apart", scores, offset_m, tied_offsets, measured,
     )  # fmt: skip
+
+
+def _median_gap_px(measured: Pass | None) -> float:
+    """Give the median width (px) of the facet gaps beside the corners a pass predicted
+    (nan when unknown)."""
+    if measured is None:
+        return float("nan")
+    gap_px = np.asarray(measured.pred.query.gap_px, float)
+    gap_px = gap_px[np.isfinite(gap_px) & (gap_px > 0)]  # 0: the rim, no gap
+    return float(np.median(gap_px)) if len(gap_px) else float("nan")
 
 
 def _name(key: float) -> int | float:

@@ -371,10 +371,16 @@ def test_a_labelling_far_from_the_prior_is_not_taken(monkeypatch):
     assert verdict.shift == 3
 
 
-@pytest.mark.parametrize(("shown", "confirmed"), [(99.0, False), (101.0, True)])
-def test_a_grid_that_shows_less_than_half_its_edges_is_not_confirmed(monkeypatch, shown, confirmed):
-    # Survey views read on a pose 22 to 30 px off (every id wrong) showed less than half
-    # of the edges their best labelling predicts: the image is skipped.
+@pytest.mark.parametrize(
+    ("shown", "gap_px", "confirmed"),
+    [(99.0, float("nan"), False), (99.0, 0.6, False), (101.0, 0.6, True), (99.0, 1.0, True)],
+)
+def test_a_grid_that_shows_less_than_half_its_edges_is_not_confirmed(
+    monkeypatch, shown, gap_px, confirmed
+):
+    # Survey views read on a pose 20 to 37 px off (every id wrong) showed less than half
+    # of the edges their best labelling predicts, their gaps narrower than a pixel: the
+    # image is skipped. Where the gaps are a pixel or wider, the share is not asked for.
     import recon.column_check as column_module
     from recon.column_check import LabellingSupport
     from recon.design import load_design
@@ -387,13 +393,15 @@ def test_a_grid_that_shows_less_than_half_its_edges_is_not_confirmed(monkeypatch
         return LabellingSupport(60, 100, shown if fitted else 0.0, 200)
 
     monkeypatch.setattr(column_module, "measured_support", lambda *a: (fake_count(*a), None))
+    monkeypatch.setattr(column_module, "_median_gap_px", lambda measured: gap_px)
     verdict = column_verdict(None, None, design, pose, pose, 0.5, 1.0)
     assert verdict.shift == 0
     assert verdict.ambiguous != confirmed, verdict.message
     if not confirmed:
+        where = "" if np.isnan(gap_px) else f" where the gaps are {gap_px:.1f} px"
         assert verdict.message == (
             "grid not confirmed: the best column offset shows 49.5 % of the facet edges it"
-            " predicts (50 % needed)"
+            f" predicts (50 % needed{where})"
         )
 
 
