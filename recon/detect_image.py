@@ -459,10 +459,10 @@ def _from_prior(
     if verdict.ambiguous and not verdict.tied_offsets_m:
         return verdict.message
     # The rows across the aperture, under the columns the test keeps (or the first tied).
+    moved = moved_along_y(probe[0], verdict.offset_m)
     rows = row_verdict(
-        grey.full, camera, design, moved_along_y(probe[0], verdict.offset_m), prior,
-        config.prior_sigma_m, noise, config.columns, whole_edges, quick(config.corners),
-        verdict.measured,
+        grey.full, camera, design, moved, prior, config.prior_sigma_m, noise, config.columns,
+        whole_edges, quick(config.corners), verdict.measured,
     )  # fmt: skip
     if rows.message:
         # Tied, or another row labelling is better supported: rows are not relabelled
@@ -472,7 +472,6 @@ def _from_prior(
         return _tied(grey, camera, design, start, probe, verdict, noise, config, name)
     if verdict.offset_m != 0.0:
         log.debug("%s: grid moved by %d columns", name, verdict.shift)
-        moved = moved_along_y(probe[0], verdict.offset_m)
         return _fine(grey, camera, design, moved, noise, config)
     return _report(grey, camera, design, start, noise, config, probe[2])
 

@@ -59,6 +59,17 @@ def _row_off(scene, rows: int) -> Rigid3:
     return pose
 
 
+def _detect_with_prior(small_view, folder):
+    """Give the detection of the small view, written to ``folder``, from its prior."""
+    scene, _ = small_view
+    path = folder / scene.image_names[0]
+    path.write_bytes(render_image(scene, 0))
+    return detect_image(
+        path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[0],
+        config_for(scene),
+    )  # fmt: skip
+
+
 def _verdict(small_view, pose, prior_sigma_m=5.0):
     scene, grey = small_view
     return row_verdict(
@@ -139,13 +150,7 @@ def test_a_row_labelling_the_image_cannot_tell_apart_drops_the_image(
 
     real = detect_module.row_verdict
     monkeypatch.setattr(detect_module, "row_verdict", lambda *args: real(*args[:-1], measured=None))
-    scene, _ = small_view
-    path = tmp_path / scene.image_names[0]
-    path.write_bytes(render_image(scene, 0))
-    result = detect_image(
-        path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[0],
-        config_for(scene),
-    )  # fmt: skip
+    result = _detect_with_prior(small_view, tmp_path)
     assert result.skipped.startswith("row labelling ambiguous"), result.skipped
     assert len(result.observations) == 0
 
@@ -161,12 +166,7 @@ def test_detection_from_a_start_a_row_across_is_skipped(small_view, tmp_path, mo
     scene, _ = small_view
     off = _row_off(scene, 1)
     monkeypatch.setattr(detect_module, "coarse_pose", lambda *args: CoarsePose(off, 0.0))
-    path = tmp_path / scene.image_names[0]
-    path.write_bytes(render_image(scene, 0))
-    result = detect_image(
-        path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[0],
-        config_for(scene),
-    )  # fmt: skip
+    result = _detect_with_prior(small_view, tmp_path)
     assert result.skipped.startswith("row labelling disputed: the grid +1 row across")
     assert len(result.observations) == 0
 
