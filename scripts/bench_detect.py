@@ -42,19 +42,26 @@ its ratios from corner to corner, and counts any corner surer than 0.13 px as 0.
 ``detect_cross_check``: the Hough lattice's verdict on each view's measured pose
 (recon.cross_check: the same ids, the same grid by a convention it states, ids that
 differ, or no word) and its time per view over the decode's.
+
+``detect_time_shares``: per preset, the share of the detection time each stage of
+recon.detect_image takes (:data:`STAGES`, each without the stages it calls; ``rest`` what
+none of them covers), over the preset's views: where a faster detector has to win.
 """
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import time
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+import recon.detect_image as detect_module
 from detect.preprocess import read_grey
 from recon.cross_check import cross_check
 from recon.detect_image import DetectConfig, detect_image
@@ -75,6 +82,51 @@ VIEWS = {
     "et150-hard": (0, 2, 5, 9, 12),
     "et150-field": (0, 3, 5, 7, 10, 13),
 }
+
+
+# The stages of recon.detect_image timed for ``detect_time_shares``: its module's names, so
+# that the pipeline's own calls to them are timed.
+STAGES = {
+    "decode": "read_grey",
+    "coarse pose": "coarse_pose",
+    "passes to the probe": "_best_start",
+    "column test": "column_verdict",
+    "row test": "row_verdict",
+    "reported pass": "_report",
+    "passes of a moved grid": "_fine",
+    "tied labellings": "_tied",
+    "acceptance, second look, confidence": "_finish",
+}
+
+
+@contextlib.contextmanager
+def stage_timer(seconds: dict[str, float]) -> Iterator[None]:
+    """Time the :data:`STAGES` of recon.detect_image while in the block, each without the
+    stages it calls (a stack of the stages running), adding to ``seconds`` by name."""
+    running: list[list[float]] = []  # [start, seconds of stages called] per stage running
+
+    def timed(label: str, function):
+        def wrapper(*args, **kwargs):
+            running.append([time.perf_counter(), 0.0])
+            try:
+                return function(*args, **kwargs)
+            finally:
+                start, inner = running.pop()
+                total = time.perf_counter() - start
+                seconds[label] = seconds.get(label, 0.0) + total - inner
+                if running:
+                    running[-1][1] += total
+
+        return wrapper
+
+    originals = {name: getattr(detect_module, name) for name in STAGES.values()}
+    try:
+        for label, name in STAGES.items():
+            setattr(detect_module, name, timed(label, originals[name]))
+        yield
+    finally:
+        for name, function in originals.items():
+            setattr(detect_module, name, function)
 
 
 def cached_view(scene, preset: str, index: int, root: Path = ROOT) -> Path:
@@ -115,16 +167,18 @@ def _bench_preset(
     check_ratios = []
     design_corners = scene.design.corners_m()
     gaps: list[GapReadings] = []
+    stage_s: dict[str, float] = {}
     for i in views:
         path = cached_view(scene, name, i)
         t0 = time.perf_counter()
         cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         t_read = time.perf_counter() - t0
         t0 = time.perf_counter()
-        result = detect_image(
-            path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[i],
-            detect_config,
-        )  # fmt: skip
+        with stage_timer(stage_s):
+            result = detect_image(
+                path, path.name, scene.camera, scene.design, scene.prior_cam_from_world[i],
+                detect_config,
+            )  # fmt: skip
         seconds.append(time.perf_counter() - t0)
         ratios.append(seconds[-1] / t_read)
         if result.sharpness is not None:
@@ -191,8 +245,16 @@ def _bench_preset(
         "offsets": (offsets_true, offsets_measured, corner_ratio),
         "gaps": GapReadings.concatenate(gaps),
         "seconds": round(float(np.median(seconds)), 3),
+        "shares": _shares(stage_s, sum(seconds)),
         "skipped": skipped,
     }
+
+
+def _shares(stage_s: dict[str, float], total_s: float) -> dict[str, float]:
+    """Give each stage's share of ``total_s`` (``rest``: what no stage covers), rounded."""
+    shares = {label: stage_s.get(label, 0.0) / max(total_s, 1e-12) for label in STAGES}
+    shares["rest"] = 1.0 - sum(shares.values())
+    return {label: round(share, 3) for label, share in shares.items()}
 
 
 # Bins of a corner's narrowest gap over its blur for the gain by sharpness (detect.sharpness).
@@ -253,7 +315,8 @@ def run() -> dict:
                         "detect_time_ratio", "detect_time_s", "detect_skipped_images",
                         "detect_offset_gain", "detect_gap_to_blur", "detect_blur_px",
                         "detect_cross_check", "detect_gap_readings",
-                        "detect_confidence_calibration", "detect_sigma_check")
+                        "detect_confidence_calibration", "detect_sigma_check",
+                        "detect_time_shares")
     }  # fmt: skip
     offsets, gaps = {}, {}
     for name in preset_names():
@@ -269,6 +332,7 @@ def run() -> dict:
         out["detect_wrong_ids"][name] = r["wrong"]
         out["detect_time_ratio"][name] = r["ratio"]
         out["detect_time_s"][name] = r["seconds"]  # median per image, for reading the ratio
+        out["detect_time_shares"][name] = r["shares"]
         out["detect_skipped_images"][name] = r["skipped"]
         out["detect_offset_gain"][name] = r["gain"]
         out["detect_cross_check"][name] = r["cross_check"]
