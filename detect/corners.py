@@ -28,6 +28,7 @@ from detect.subpixel import (
     measure_gap_lines,
     measure_steps,
     sample_profiles,
+    sample_strip_means,
 )
 from detect.two_tone import TwoToneConfig, two_tone_edges
 
@@ -414,6 +415,8 @@ def _strip_mean(sampler, image: np.ndarray, centres: np.ndarray, normals: np.nda
     ``s_px`` is (S,), or (M, S) for samples of each profile's own."""
     if centres.ndim == 2:
         return sampler(image, centres, normals, s_px, *args)
+    if sampler is sample_profiles and s_px.ndim == 1:
+        return sample_strip_means(image, centres, normals, s_px)
     m, lines = centres.shape[:2]
     if s_px.ndim == 2:
         s_px = np.repeat(s_px, lines, axis=0)

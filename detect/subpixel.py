@@ -94,22 +94,75 @@ def sample_profiles(
     (M, S) float32 ndarray
         NaN where a sample falls outside the image.
     """
+    encoded, cut, outside = _sample_encoded(image, centre_uv_px, normal, s_px)
+    out = encoded.astype(np.float32)
+    if len(cut):
+        out[cut] = np.where(outside, np.nan, out[cut])
+    return out
+
+
+def sample_strip_means(
+    image: np.ndarray, centre_uv_px: np.ndarray, normal: np.ndarray, s_px: np.ndarray
+) -> np.ndarray:
+    """Give the means over strips of parallel profiles of :func:`sample_profiles`.
+
+    Parameters
+    ----------
+    image : (H, W) uint8 ndarray
+    centre_uv_px, normal : (M, L, 2) ndarray
+        L profiles per strip.
+    s_px : (S,) ndarray
+
+    Returns
+    -------
+    (M, S) float32 ndarray
+        ``sample_profiles(...).reshape(M, L, S).mean(axis=1)`` exactly: NaN where a sample
+        of the strip falls outside the image.
+    """
+    m, lines = centre_uv_px.shape[:2]
+    encoded, cut, outside = _sample_encoded(
+        image, centre_uv_px.reshape(-1, 2), normal.reshape(-1, 2), s_px
+    )
+    strips = encoded.reshape(m, lines, -1)
+    if encoded.dtype != np.uint8 or lines > 257:
+        out = strips.astype(np.float32).mean(axis=1)
+    else:
+        # The 8-bit samples summed as integers (uint16 holds 257 of them): exactly the
+        # float32 sums the mean adds, from a quarter of the bytes. (The float32 division
+        # by L rounds as the mean's float64 one rounded to float32 does: a quotient of
+        # small integers.)
+        sums = strips[:, 0].astype(np.uint16)
+        for line in range(1, lines):
+            sums += strips[:, line]
+        out = sums.astype(np.float32)
+        out /= lines
+    if len(cut):
+        sample_out = np.zeros(encoded.shape, bool)
+        sample_out[cut] = outside
+        out[sample_out.reshape(strips.shape).any(axis=1)] = np.nan
+    return out
+
+
+def _sample_encoded(
+    image: np.ndarray, centre_uv_px: np.ndarray, normal: np.ndarray, s_px: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Give :func:`sample_profiles`' bilinear samples as 8-bit values (M, S) (0 outside
+    the image), the profiles that may leave the image (C,) and where their samples do
+    (C, S) bool."""
     map_x = _line_map(centre_uv_px[:, 0], normal[:, 0], s_px)
     map_y = _line_map(centre_uv_px[:, 1], normal[:, 1], s_px)
-    out = remap(
+    encoded = remap(
         image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
-    ).astype(np.float32)
+    )
     h, w = image.shape[:2]
     # A profile's samples lie between its ends (the map rounds monotonically): only
     # profiles with an end outside the image can have samples outside it.
     ends_x, ends_y = map_x[:, [0, -1]], map_y[:, [0, -1]]
     ends_in = (ends_x >= 0) & (ends_y >= 0) & (ends_x <= w - 1) & (ends_y <= h - 1)
     cut = np.flatnonzero(~ends_in.all(axis=1))
-    if len(cut):
-        x, y = map_x[cut], map_y[cut]
-        outside = (x < 0) | (y < 0) | (x > w - 1) | (y > h - 1) | np.isnan(x) | np.isnan(y)
-        out[cut] = np.where(outside, np.nan, out[cut])
-    return out
+    x, y = map_x[cut], map_y[cut]
+    outside = (x < 0) | (y < 0) | (x > w - 1) | (y > h - 1) | np.isnan(x) | np.isnan(y)
+    return encoded, cut, outside
 
 
 REMAP_MAX = 32766  # cv2.remap takes maps of fewer than SHRT_MAX rows and columns
@@ -167,12 +220,14 @@ def _smooth(profiles: np.ndarray, width: int) -> np.ndarray:
     # in the same order: the same sums, in 40 % of the time (np.cumsum down the buffer's
     # first axis takes twice as long as this loop). The rows before ``before`` stay zero.
     csum = np.zeros((n + before + left, m))
-    csum[before : before + n] = profiles.T
-    for i in range(before, len(csum)):
-        csum[i] += csum[i - 1]
+    csum[before : before + n] = _transpose(profiles)
+    # The rows' views made once: a new view per step cost as much as its sum.
+    rows = list(csum)
+    for previous, row in zip(rows[before - 1 : -1], rows[before:], strict=True):
+        np.add(row, previous, out=row)
     out = csum[width:] - csum[:-width]
     out /= width
-    return np.ascontiguousarray(out.T)
+    return _transpose(out)
 
 
 def measure_gap_lines(
@@ -202,38 +257,36 @@ def measure_gap_lines(
     # The gap shows whatever lies under the mirrors: darker than them, or brighter where
     # the sun lights the ground. The polarity is that of the strongest deviation within
     # the search window (a band of each row).
-    index, in_band = _band(s_px, centre_pred, np.full(m, float(search_px)))
-    in_search = in_band & (np.abs(s_px[index] - centre_pred[:, None]) <= search_px)
-    deviation = _take_rows(smooth, index) - row_median(smooth)[:, None]
+    first, count = _band_extent(s_px, centre_pred, np.full(m, float(search_px)))
+    lo, hi = _band_runs(s_px, centre_pred, first, count, [(-search_px, False), (search_px, True)])
+    lag = np.arange(_band_width(count), dtype=np.int16)  # int16: 4x quicker to compare
+    in_search = (lag >= lo[:, None].astype(np.int16)) & (lag < hi[:, None].astype(np.int16))
+    deviation = _band_values(smooth, first, len(lag)) - row_median(smooth)[:, None]
     at = np.argmax(np.where(in_search, np.abs(deviation), -1.0), axis=1)
     dark = np.where(deviation[np.arange(m), at] <= 0, 1.0, -1.0)
     # (No sample in the window: the row's first, as an argmax over the whole row gave.)
-    c0 = s_px[np.where(in_search.any(axis=1), index[np.arange(m), at], 0)]
+    c0 = s_px[np.where(hi > lo, first + at, 0)]
     half = gap_px / 2.0 + config.line_margin_px
     centre = c0.copy()
     contrast = np.zeros(m)
     for _ in range(2):  # re-centre once: the first minimum is only pixel-accurate
         # Only the samples within the references' reach of the centre take part: a band
-        # of each row (half of it or less) is read instead of the whole.
-        index, in_band = _band(s_px, centre, half + 3.0)
-        s = s_px[index]
-        values = _take_rows(profiles, index)
-        rel = s - centre[:, None]
-        left = (rel < -half[:, None]) & (rel >= -half[:, None] - 3.0) & in_band
-        right = (rel > half[:, None]) & (rel <= half[:, None] + 3.0) & in_band
-        ref_l = _window_median(values, left)
-        ref_r = _window_median(values, right)
-        ref = np.where(rel < 0, ref_l[:, None], ref_r[:, None])
-        window = (np.abs(rel) <= half[:, None]) & in_band
-        # fmax, not clip: a missing sample (NaN) has no deficit. (In place: the same
-        # operations as fmax(dark (ref - values), 0) window.)
-        np.subtract(ref, values, out=ref)
-        deficit = dark[:, None] * ref
-        np.fmax(deficit, 0.0, out=deficit)
-        deficit *= window
+        # of each row (half of it or less) is read instead of the whole. Its windows are
+        # runs of it, between the bounds of the offsets from the centre (s - centre).
+        first, count = _band_extent(s_px, centre, half + 3.0)
+        width = _band_width(count)
+        values = _band_values(profiles, first, width)
+        left_lo, left_hi, split, right_lo, right_hi = _band_runs(
+            s_px, centre, first, count,
+            [(-half - 3.0, False), (-half, False), (0.0, False), (half, True), (half + 3.0, True)],
+        )  # fmt: skip
+        ref_l = _window_median(values, left_lo, left_hi - left_lo)  # -half - 3 <= s - c < -half
+        ref_r = _window_median(values, right_lo, right_hi - right_lo)  # half < s - c <= half + 3
+        # Window |s - c| <= half; the reference of the near side (s - c < 0: the left one).
+        deficit = _deficit(values, ref_l, ref_r, split, left_hi, right_lo, dark)
         area = deficit.sum(axis=1)
         contrast = deficit.max(axis=1)
-        deficit *= s
+        deficit *= _band_values(s_px, first, width)
         centre = np.where(area > 0, deficit.sum(axis=1) / np.maximum(area, 1e-9), centre)
     valid = (
         np.isfinite(contrast) & (area > 0) & (np.abs(centre - centre_pred) <= search_px) & ~missing
@@ -301,85 +354,162 @@ def _level_step(
     medians of ``smooth`` (M, S) from 2.5 px to ``config.step_level_far_px`` either side
     of ``edge_px`` (M,), beyond it short of a wide gap's far side (2 px); inf where a
     side has no sample (the caller keeps its other reading)."""
-    rel = s_px[None, :] - edge_px[:, None]
-    far = np.full(len(edge_px), config.step_level_far_px)
+    m, n = smooth.shape
+    far = np.full(m, config.step_level_far_px)
     if gap_px is not None:
         far = np.where(gap_px > 0, np.clip(gap_px - 2.0, 3.5, far), far)
-    before = (rel <= -2.5) & (rel >= -config.step_level_far_px)
-    beyond = (rel >= 2.5) & (rel <= far[:, None])
-    height = np.abs(_run_median(smooth, before) - _run_median(smooth, beyond))
-    empty = (before.sum(axis=1) == 0) | (beyond.sum(axis=1) == 0)
+    # The sides are runs of each row: -far_px <= s - edge <= -2.5 and 2.5 <= s - edge <= far.
+    before_lo, before_hi, beyond_lo, beyond_hi = _band_runs(
+        s_px, edge_px, np.zeros(m, np.intp), np.full(m, n),
+        [(-config.step_level_far_px, False), (-2.5, True), (2.5, False), (far, True)],
+    )  # fmt: skip
+    before, beyond = before_hi - before_lo, beyond_hi - beyond_lo
+    height = np.abs(
+        _run_median_at(smooth, before_lo, before) - _run_median_at(smooth, beyond_lo, beyond)
+    )
+    empty = (before == 0) | (beyond == 0)
     return np.where(empty | ~np.isfinite(height), np.inf, height)
 
 
-def _take_rows(values: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """Give ``np.take_along_axis(values, index, axis=1)`` for (M, S) ``values`` and (M, B)
-    ``index``, by one flat take (a quarter of its cost)."""
-    offsets = np.arange(0, values.size, values.shape[1])[:, None] if values.size else 0
-    return np.take(np.ascontiguousarray(values).reshape(-1), index + offsets)
-
-
-def _band(s_px: np.ndarray, centre: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Give the indices (M, B) into ``s_px`` (S,, ascending) of each row's samples within
-    ``reach`` (M,) of ``centre`` (M,) and a sample more on either side, padded to the
-    widest band, and which are in the row's band (M, B)."""
+def _band_extent(
+    s_px: np.ndarray, centre: np.ndarray, reach: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Give each row's band of ``s_px`` (S,, ascending): the samples within ``reach`` (M,)
+    of ``centre`` (M,) and a sample more on either side, as its first index and its number
+    of samples, (M,) each."""
     first = np.maximum(np.searchsorted(s_px, centre - reach, side="left") - 1, 0)
     last = np.minimum(np.searchsorted(s_px, centre + reach, side="right"), len(s_px) - 1)
-    count = np.maximum(last - first + 1, 0)
-    offsets = np.arange(max(int(count.max()) if len(count) else 0, 1))
-    index = np.minimum(first[:, None] + offsets[None, :], len(s_px) - 1)
-    return index, offsets[None, :] < count[:, None]
+    return first, np.maximum(last - first + 1, 0)
+
+
+def _band_width(count: np.ndarray) -> int:
+    """Give the width of the block that holds every row's band of ``count`` (M,) samples:
+    the widest band (1 at least)."""
+    return max(int(count.max()) if len(count) else 0, 1)
+
+
+def _band_values(values: np.ndarray, first: np.ndarray, width: int) -> np.ndarray:
+    """Give ``width`` samples of ``values`` from each row's ``first`` (M,), shape (M, width):
+    ``values`` is (M, S), or (S,) shared by every row. Beyond the end of ``values`` its last
+    sample repeats; beyond a row's band, what follows it is read (never used)."""
+    shared = values.ndim == 1
+    rows = np.atleast_2d(values)
+    short = int(first.max()) + width - rows.shape[1] if len(first) else 0
+    if short > 0:
+        rows = np.concatenate([rows, np.repeat(rows[:, -1:], short, axis=1)], axis=1)
+    # One window per row copied whole: a third of the cost of a gather of single samples.
+    windows = np.lib.stride_tricks.sliding_window_view(rows, width, axis=1)
+    return windows[0, first] if shared else windows[np.arange(len(first)), first]
+
+
+def _band_runs(
+    s_px: np.ndarray, centre: np.ndarray, first: np.ndarray, count: np.ndarray,
+    bounds: list[tuple[np.ndarray | float, bool]],
+) -> np.ndarray:  # fmt: skip
+    """Give, for each of K ``bounds`` (a bound (M,) or scalar and whether it is inclusive),
+    how many samples of each row's band (``first``, ``count``: :func:`_band_extent`) lie
+    below it from ``centre`` (M,), shape (K, M): the samples where ``s_px - centre < bound``
+    (``<=`` if inclusive). The offsets ascend along a band, so that is where a window of
+    offsets starts or ends (a run), without comparing the band's every sample.
+
+    The offsets are rounded as an array of ``s - centre`` rounds them: a search for
+    ``centre + bound`` rounds otherwise and can count one sample more or fewer (samples
+    a step apart lie far more than the rounding apart), which the samples either side of
+    its count then correct.
+    """
+    # rel <= b is rel < (the next float above b): every bound is a strict one.
+    bound = np.stack([
+        np.nextafter(np.broadcast_to(b, centre.shape), np.inf) if inclusive
+        else np.broadcast_to(b, centre.shape)
+        for b, inclusive in bounds
+    ])  # fmt: skip
+    below = np.searchsorted(s_px, centre + bound)
+    last = len(s_px) - 1
+    below -= (below > 0) & (s_px[np.maximum(below - 1, 0)] - centre >= bound)
+    below += (below <= last) & (s_px[np.minimum(below, last)] - centre < bound)
+    return np.clip(below - first, 0, count)
+
+
+def _deficit(
+    values: np.ndarray, ref_l: np.ndarray, ref_r: np.ndarray, split: np.ndarray,
+    lo: np.ndarray, hi: np.ndarray, dark: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """Give ``max(dark (ref - values), 0)`` (M, B) float64 in each row's window [``lo``,
+    ``hi``) of ``values`` (M, B) float32, 0 outside it; ``ref`` is ``ref_l`` (M,) before
+    ``split`` (M,) and ``ref_r`` (M,) from it, ``dark`` (M,) is 1 or -1. fmax, not clip: a
+    missing sample (NaN) has no deficit.
+
+    The arithmetic is float32's (the sign flip and the clip are exact in it, as the window's
+    zeros are) on the transpose (B, M): numpy broadcasts a value per row along one long row
+    of the transpose at a fraction of the cost of M short ones.
+    """
+    values_t = _transpose(values)
+    # int16 indices: numpy compares them four times as fast as int64 ones.
+    lag = np.arange(len(values_t), dtype=np.int16)[:, None]
+    split, lo, hi = (x.astype(np.int16) for x in (split, lo, hi))
+    deficit = ref_r - values_t
+    np.subtract(ref_l, values_t, out=deficit, where=lag < split)
+    deficit *= dark.astype(np.float32)
+    np.fmax(deficit, 0.0, out=deficit)
+    deficit *= (lag >= lo) & (lag < hi)
+    return _transpose(deficit).astype(np.float64)
+
+
+def _transpose(values: np.ndarray) -> np.ndarray:
+    """Give the transpose of ``values`` (R, C) as a C-contiguous array (C, R)."""
+    if values.size and values.dtype in (np.float32, np.float64):
+        # cv2's blocked copy takes a fifth of the time of numpy's strided one.
+        return cv2.transpose(np.ascontiguousarray(values))
+    return np.ascontiguousarray(values.T)
 
 
 def _run_block(
-    values: np.ndarray, mask: np.ndarray, pad_last: bool
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """Give each row's run of masked (contiguous) samples of ``values`` (M, S) gathered
-    into a dense block (M, W), W the longest run, and each run's length (M,); None when no
-    row has one. A shorter run is padded with its last sample (``pad_last``) or with inf."""
-    count = mask.sum(axis=1)
-    width = int(count.max()) if len(count) else 0
-    if width == 0:
-        return None
-    start = np.argmax(mask, axis=1)
-    offsets = np.arange(width)[None, :]
-    if pad_last:
-        offsets = np.minimum(offsets, np.maximum(count - 1, 0)[:, None])
-    idx = np.clip(start[:, None] + offsets, 0, values.shape[1] - 1)
-    block = _take_rows(values, idx)
-    if not pad_last:
-        block = np.where(np.arange(width)[None, :] < count[:, None], block, np.inf)
-    return block, count
+    values: np.ndarray, start: np.ndarray, count: np.ndarray, pad: np.ndarray | float
+) -> np.ndarray:
+    """Give each row's run of ``count`` (M,) samples of ``values`` (M, S) from ``start``
+    (M,) gathered into a dense block (M, W), W the longest run (1 at least), a shorter run
+    padded with ``pad`` (M,) or scalar."""
+    width = _band_width(count)
+    block = _band_values(values, start, width)
+    past = np.arange(width, dtype=np.int16) >= count[:, None].astype(np.int16)
+    np.copyto(block, pad[:, None] if np.ndim(pad) else pad, where=past)
+    return block
 
 
-def _window_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Give each row's median over its masked samples, a run of contiguous ones.
+def _window_median(values: np.ndarray, start: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """Give each row's median over its run of ``count`` (M,) samples of ``values`` (M, S)
+    from ``start`` (M,); NaN for a row with none.
 
     Same as a NaN-masked median, several times faster: the run is gathered into a small
     dense block first (rows whose run is shorter repeat its last sample, which moves a
     median of 12 by at most one rank).
     """
-    runs = _run_block(values, mask, pad_last=True)
-    if runs is None:
+    if not count.any():
         return np.full(len(values), np.nan)
-    block, count = runs
+    last = values[np.arange(len(values)), np.clip(start + count - 1, 0, values.shape[1] - 1)]
+    block = _run_block(values, start, count, last)
     return np.where(count > 0, row_median(block), np.nan)
 
 
 def _run_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Give each row's median over its masked samples, a run of contiguous ones, exactly
-    (NaN for a row with none): the run gathered into a dense block, the rows with a
-    shorter run padded past their end, where the median's ranks never reach. A step's
-    sides are runs of 4 to 18 samples, and :func:`_window_median`'s padding with a run's
-    last sample moved a short run's median by ranks."""
-    runs = _run_block(values, mask, pad_last=False)
-    if runs is None:
+    """Give each row's median over its masked samples of ``values`` (M, S), a run of
+    contiguous ones, exactly (NaN for a row with none): :func:`_run_median_at` of the runs
+    of ``mask`` (M, S)."""
+    return _run_median_at(values, np.argmax(mask, axis=1), mask.sum(axis=1))
+
+
+def _run_median_at(values: np.ndarray, start: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """Give each row's median over its run of ``count`` (M,) samples of ``values`` (M, S)
+    from ``start`` (M,), exactly (NaN for a row with none): the run gathered into a dense
+    block, the rows with a shorter run padded past their end, where the median's ranks
+    never reach. A step's sides are runs of 4 to 18 samples, and :func:`_window_median`'s
+    padding with a run's last sample moved a short run's median by ranks."""
+    if not count.any():
         return np.full(len(values), np.nan)
-    block, count = runs
-    ordered = np.sort(block, axis=1)
+    ordered = np.sort(_run_block(values, start, count, np.inf), axis=1)
     rows = np.arange(len(values))
     lower = ordered[rows, np.maximum(count - 1, 0) // 2]
-    upper = ordered[rows, np.minimum(count // 2, block.shape[1] - 1)]
+    upper = ordered[rows, np.minimum(count // 2, ordered.shape[1] - 1)]
     out = np.where(count % 2 == 1, lower, (lower + upper) / 2)
     return np.where(count > 0, out, np.nan)
 
