@@ -279,7 +279,8 @@ def measure_edges(
             reach_out = np.where(
                 g > 0, np.clip(g - 2.5, 1.5, fit_config.window_px), fit_config.window_px
             )
-            reach_out = _clear_reach_px(prof, s, res.offset_px, reach_out)
+            slopes = _gradient_noise(prof, s)  # for both readings of where profiles turn
+            reach_out = _clear_reach_px(prof, s, res.offset_px, reach_out, slopes=slopes)
             window = fit_window(sf, res.offset_px, None, reach_out, fit_config)
             lin = _strip_mean(
                 sample_linear, image, centres[step], normals[step], sf[window.index], lut
@@ -292,7 +293,7 @@ def measure_edges(
             # receiver's reflection just inside) is read at the line's inner side, or its
             # outer one where that is clearly nearer the prediction, edge by edge.
             edge_id = edge_of[step]
-            turns = _turns_near(prof, s, edges, edge_line)
+            turns = _turns_near(prof, s, edges, edge_line, slopes=slopes)
             tried = line_candidates(turns, edge_id, edge_line)
             if len(tried):
                 rows = np.flatnonzero(step)[tried]
@@ -318,9 +319,22 @@ def measure_edges(
     )
 
 
+def _gradient_noise(profiles: np.ndarray, s_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give step profiles' gradients (M, S) along ``s_px`` (S,) and each profile's gradient
+    noise (M,), 1.4826 times their median absolute deviation (NaN where no sample is in the
+    image), for :func:`_opposite_gradients`: computed once for both its readers."""
+    step = float(s_px[1] - s_px[0])
+    grad = np.gradient(np.asarray(profiles, float), step, axis=1)
+    with np.errstate(invalid="ignore"):
+        centre = _nanmedian_rows(grad)[:, None]
+        noise = 1.4826 * _nanmedian_rows(np.abs(grad - centre))
+    return grad, noise
+
+
 def _opposite_gradients(
-    profiles: np.ndarray, s_px: np.ndarray, edge_px: np.ndarray, share: float, noise_z: float
-) -> tuple[np.ndarray, np.ndarray]:
+    slopes: tuple[np.ndarray, np.ndarray], s_px: np.ndarray, edge_px: np.ndarray,
+    share: float, noise_z: float,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Give where each step profile turns back: its samples' distance from the edge and
     whether their gradient is of the other sign, strong enough to count; (M, S) both.
 
@@ -330,18 +344,16 @@ def _opposite_gradients(
 
     Parameters
     ----------
-    profiles : (M, S) ndarray
-        Encoded intensities at ``s_px`` (S,), s positive out of the facet.
+    slopes : tuple of (M, S) and (M,) ndarray
+        The profiles' gradients and gradient noise (:func:`_gradient_noise`), of encoded
+        intensities at ``s_px`` (S,), s positive out of the facet.
     edge_px : (M,) ndarray
     """
-    step = float(s_px[1] - s_px[0])
-    grad = np.gradient(np.asarray(profiles, float), step, axis=1)
+    grad, noise = slopes
     rel = s_px[None, :] - edge_px[:, None]
     near = np.where(np.abs(rel) <= 1.0, np.nan_to_num(grad), 0.0)
     main = near[np.arange(len(near)), np.argmax(np.abs(near), axis=1)]
     with np.errstate(invalid="ignore"):
-        centre = _nanmedian_rows(grad)[:, None]
-        noise = 1.4826 * _nanmedian_rows(np.abs(grad - centre))
         floor = np.maximum(share * np.abs(main), noise_z * np.nan_to_num(noise))
         back = (grad * np.sign(main)[:, None] < 0) & (np.abs(grad) >= floor[:, None])
     return rel, back
@@ -350,6 +362,7 @@ def _opposite_gradients(
 def _clear_reach_px(
     profiles: np.ndarray, s_px: np.ndarray, edge_px: np.ndarray, reach_px: np.ndarray,
     share: float = 0.5, noise_z: float = 3.0,
+    slopes: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:  # fmt: skip
     """Give how far (px) beyond each step edge its fit may reach, shape (M,): ``reach_px``,
     or less where the profile turns back first.
@@ -366,8 +379,12 @@ def _clear_reach_px(
     profiles : (M, S) ndarray
         Encoded intensities at ``s_px`` (S,), s positive out of the facet.
     edge_px, reach_px : (M,) ndarray
+    slopes : tuple of (M, S) and (M,) ndarray, optional
+        ``_gradient_noise(profiles, s_px)``, where the caller has it already.
     """
-    rel, back = _opposite_gradients(profiles, s_px, edge_px, share, noise_z)
+    if slopes is None:
+        slopes = _gradient_noise(profiles, s_px)
+    rel, back = _opposite_gradients(slopes, s_px, edge_px, share, noise_z)
     back &= (rel > 1.0) & (rel <= reach_px[:, None])
     first = np.argmax(back, axis=1)
     cut = np.where(back.any(axis=1), rel[np.arange(len(rel)), first] - 1.0, np.inf)
@@ -377,11 +394,15 @@ def _clear_reach_px(
 def _turns_near(
     profiles: np.ndarray, s_px: np.ndarray, edge_px: np.ndarray, config: EdgeLineConfig,
     share: float = 0.4, noise_z: float = 3.0,
+    slopes: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:  # fmt: skip
     """Tell which step profiles turn back within a line's width of their edge, (M,) bool:
     a gradient of the other sign (:func:`_opposite_gradients`) on either side, between 1 px
-    and the widest line from the edge. Those edges detect.edge_line reads again."""
-    rel, back = _opposite_gradients(profiles, s_px, edge_px, share, noise_z)
+    and the widest line from the edge. Those edges detect.edge_line reads again.
+    ``slopes``: ``_gradient_noise(profiles, s_px)``, where the caller has it already."""
+    if slopes is None:
+        slopes = _gradient_noise(profiles, s_px)
+    rel, back = _opposite_gradients(slopes, s_px, edge_px, share, noise_z)
     dist = np.abs(rel)
     return (back & (dist > 1.0) & (dist <= config.line_width_px[1] + 1.0)).any(axis=1)
 
