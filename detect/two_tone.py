@@ -21,12 +21,14 @@ two starts first keeps the edges that are no two-tone gap out of it.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.special import erf
 
-from detect.edge_fit import solve_small
+from detect.edge_fit import _SPD_MIN_ROWS, solve_small, solve_spd
 
 
 @dataclass(frozen=True)
@@ -95,23 +97,69 @@ class TwoToneFit:
     ok: np.ndarray
 
 
-def _model(
-    y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, jacobian: bool
-) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
-    """Give the weighted residuals (M, W), levels (M, E + 1) and, if asked, Gauss-Newton's
-    J^T J (M, E + 1, E + 1) and J^T r (M, E + 1) of blurred steps.
+Solver = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
-    ``theta`` (M, E + 1) holds E ascending edges and the log of the blur (1 sigma); the
-    model is E + 1 levels between them, solved by linear least squares; ``y``, ``w``, ``s``
-    (M, W) are the intensities, weights (0 or 1) and positions. The Jacobian J is variable
-    projection's in Kaufman's form: the model's derivatives at the solved levels, projected
-    off the levels' span. Only its normal equations leave: a trial the fit rejects then
-    costs no copy of J.
+
+def _batch_solver(rows: int) -> Solver:
+    """Give the solver :func:`solve_small` picks for a batch of ``rows`` systems, to serve
+    any part of that batch alike.
+
+    The fit solves for some of its rows at a time; with each part's own pick, a row's
+    numbers would depend on how many others were solved with it (the two solvers agree to
+    rounding only). A batch below the size the pick changes at has its parts below it too:
+    solve_small then picks alike for all of them.
     """
-    m, width = y.shape
+    return solve_spd if rows >= _SPD_MIN_ROWS else solve_small
+
+
+class _Steps(NamedTuple):
+    """Blurred steps at K rows' edges and blurs, with their least-squares levels: what
+    the residuals gave on the way that the Jacobian needs again.
+
+    Attributes
+    ----------
+    u : (K, E, W) ndarray
+        Each sample's (s - e) / (sqrt 2 sigma) from each edge.
+    sigma : (K, 1) ndarray
+        The blur (1 sigma, px).
+    basis : (K, E + 1, W) ndarray
+        The levels' weighted basis (see :func:`_residuals`).
+    normal : (K, E + 1, E + 1) ndarray
+        The levels' normal equations' matrix, ridge included.
+    levels : (K, E + 1) ndarray
+        The solved levels.
+    res : (K, W) ndarray
+        The weighted residuals at them.
+    """
+
+    u: np.ndarray
+    sigma: np.ndarray
+    basis: np.ndarray
+    normal: np.ndarray
+    levels: np.ndarray
+    res: np.ndarray
+
+    def rows(self, index: np.ndarray | slice) -> _Steps:
+        """Give the steps of rows ``index`` (J,) only; all of them, uncopied, for
+        :func:`_rows`'s slice of all."""
+        if isinstance(index, slice):
+            return self
+        return _Steps(*(v[index] for v in self))
+
+
+def _residuals(
+    yw: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, solve: Solver
+) -> _Steps:
+    """Give the blurred steps of ``theta`` (K, E + 1) and their levels fitted to ``yw``.
+
+    ``theta`` holds E ascending edges and the log of the blur (1 sigma); the model is E + 1
+    levels between them, solved by linear least squares with ``solve``; ``yw``, ``w``, ``s``
+    (K, W) are the weighted intensities, the weights (0 or 1) and the positions.
+    """
+    m, width = yw.shape
     n_edges = theta.shape[1] - 1
-    sigma = np.exp(theta[:, -1:])  # (M, 1)
-    # Edges and levels on the middle axis, (M, E, W) and (M, E + 1, W): the element-wise
+    sigma = np.exp(theta[:, -1:])  # (K, 1)
+    # Edges and levels on the middle axis, (K, E, W) and (K, E + 1, W): the element-wise
     # work runs along the samples, contiguous, and the sums over them are batched matmuls
     # (einsum's products over a small trailing axis cost five to ten times as much).
     u = s[:, None, :] - theta[:, :n_edges, None]
@@ -125,66 +173,109 @@ def _model(
     np.subtract(phi[:, :-1], phi[:, 1:], out=basis[:, 1:n_edges])
     basis[:, n_edges] = phi[:, -1]
     basis *= w[:, None, :]
-    basis_t = basis.transpose(0, 2, 1)
-    normal = basis @ basis_t
+    normal = basis @ basis.transpose(0, 2, 1)
     normal += 1e-9 * np.eye(n_edges + 1)
-    yw = y * w
-    levels = solve_small(normal, basis @ yw[:, :, None])  # (M, E + 1, 1)
-    res = (levels.transpose(0, 2, 1) @ basis)[:, 0, :]
+    # One right-hand side as (K, E + 1): the solvers' shortest way, the same sums.
+    levels = solve(normal, (basis @ yw[:, :, None])[:, :, 0])  # (K, E + 1)
+    res = (levels[:, None, :] @ basis)[:, 0, :]
     res -= yw
-    levels = levels[:, :, 0]
-    if not jacobian:
-        return res, levels, None
+    return _Steps(u, sigma, basis, normal, levels, res)
+
+
+def _normal_equations(steps: _Steps, w: np.ndarray, solve: Solver) -> tuple[np.ndarray, np.ndarray]:
+    """Give Gauss-Newton's J^T J (K, E + 1, E + 1) and J^T r (K, E + 1) at ``steps``, of
+    weights ``w`` (K, W).
+
+    The Jacobian J (K, E + 1, W) is variable projection's in Kaufman's form: the model's
+    derivatives at the solved levels, projected off the levels' span.
+    """
+    u, basis = steps.u, steps.basis
+    m, n_edges, width = u.shape
     # model = c0 + sum_k (c_{k+1} - c_k) phi_k: by edge k, -jump_k pdf_k / sigma; by log
     # sigma, -sum_k jump_k pdf_k z_k, with pdf the standard normal density at
     # z = sqrt 2 u.
-    jump = levels[:, 1:] - levels[:, :-1]  # (M, E)
+    jump = steps.levels[:, 1:] - steps.levels[:, :-1]  # (K, E)
     pdf = np.square(u)
     np.negative(pdf, out=pdf)
     np.exp(pdf, out=pdf)
     pdf *= (jump * (1.0 / np.sqrt(2.0 * np.pi)))[:, :, None]  # jump_k pdf_k
     jac = np.empty((m, n_edges + 1, width))
-    np.multiply(pdf, (-1.0 / sigma)[:, :, None], out=jac[:, :n_edges])
+    np.multiply(pdf, (-1.0 / steps.sigma)[:, :, None], out=jac[:, :n_edges])
     pdf *= u
     np.sum(pdf, axis=1, out=jac[:, n_edges])
     jac[:, n_edges] *= -np.sqrt(2.0)
     jac *= w[:, None, :]
-    coef = solve_small(normal, basis @ jac.transpose(0, 2, 1))  # (M, E + 1, E + 1)
+    coef = solve(steps.normal, basis @ jac.transpose(0, 2, 1))  # (K, E + 1, E + 1)
     jac -= coef.transpose(0, 2, 1) @ basis
-    return res, levels, (jac @ jac.transpose(0, 2, 1), (jac @ res[:, :, None])[:, :, 0])
+    return jac @ jac.transpose(0, 2, 1), (jac @ steps.res[:, :, None])[:, :, 0]
 
 
 def fit_steps(
     y: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, iterations: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Give theta (M, E + 1) of :func:`_model` after Levenberg-Marquardt from ``theta``, with
+    """Give theta (M, E + 1) of blurred steps after Levenberg-Marquardt from ``theta``, with
     its weighted residuals (M, W) and levels (M, E + 1) there.
 
-    Steps of at most half a pixel, the edges kept in order.
+    ``theta`` holds E ascending edges and the log of the blur (1 sigma); the model is E + 1
+    levels between them, solved by linear least squares (variable projection, Kaufman's
+    Jacobian); ``y``, ``w``, ``s`` (M, W) are the intensities, weights (0 or 1) and
+    positions. Steps of at most half a pixel, the edges kept in order.
     """
+    w = np.asarray(w, float)
+    yw = y * w
+    return _levenberg_marquardt(yw, w, s, theta, iterations, _batch_solver(len(theta)))
+
+
+def _levenberg_marquardt(
+    yw: np.ndarray, w: np.ndarray, s: np.ndarray, theta: np.ndarray, iterations: int, solve: Solver
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Give :func:`fit_steps`'s fits of weighted intensities ``yw`` (M, W) with ``solve``."""
     theta = theta.copy()
-    n = theta.shape[1]
-    damping = np.full(len(theta), 1e-3)
-    diag = np.arange(n)
-    r, levels, (jtj, jtr) = _model(y, w, s, theta, True)
+    m, n = theta.shape
+    damping = np.full(m, 1e-3)
+    steps = _residuals(yw, w, s, theta, solve)
+    r, levels = steps.res, steps.levels
+    jtj, jtr = _normal_equations(steps, w, solve)
     cost = (r**2).sum(axis=1)
-    for _ in range(iterations):
+    for i in range(iterations):
         # Marquardt's damping on the diagonal alone (the same sums as damping times
         # (diag I + 1e-12 I) added to the whole matrix, without its products by zero).
         a = jtj.copy()
-        a[:, diag, diag] += damping[:, None] * (jtj[:, diag, diag] + 1e-12)
-        delta = -solve_small(a, jtr)
-        trial = theta + np.clip(delta, -0.5, 0.5)
+        a.reshape(m, n * n)[:, :: n + 1] += damping[:, None] * (
+            jtj.reshape(m, n * n)[:, :: n + 1] + 1e-12
+        )
+        # Steps of at most half a pixel (np.clip's sums, without its wrapper's cost).
+        trial = theta + np.minimum(np.maximum(-solve(a, jtr), -0.5), 0.5)
         # The edges kept in order: the last not before the first, the others between.
         trial[:, n - 2] = np.maximum(trial[:, n - 2], trial[:, 0])
-        trial[:, 1 : n - 2] = np.clip(trial[:, 1 : n - 2], trial[:, :1], trial[:, n - 2 : n - 1])
-        r_t, levels_t, (jtj_t, jtr_t) = _model(y, w, s, trial, True)
-        cost_t = (r_t**2).sum(axis=1)
-        better = cost_t < cost
-        theta[better], r[better], cost[better] = trial[better], r_t[better], cost_t[better]
-        levels[better], jtj[better], jtr[better] = levels_t[better], jtj_t[better], jtr_t[better]
-        damping = np.where(better, damping * 0.3, damping * 10.0)
+        mid = trial[:, 1 : n - 2]
+        np.minimum(np.maximum(mid, trial[:, :1], out=mid), trial[:, n - 2 : n - 1], out=mid)
+        # A trial that does not move gives theta's cost again, and is rejected: only the
+        # others are modelled, and a row's numbers do not depend on the others with it.
+        moved = np.flatnonzero((trial != theta).any(axis=1))
+        some = _rows(moved, m)
+        steps = _residuals(yw[some], w[some], s[some], trial[some], solve)
+        cost_t = (steps.res**2).sum(axis=1)
+        won = np.flatnonzero(cost_t < cost[some])
+        rows = moved[won]
+        theta[rows], r[rows], cost[rows] = trial[rows], steps.res[won], cost_t[won]
+        levels[rows] = steps.levels[won]
+        # The Jacobian of the accepted trials only (a rejected one's is never used), and
+        # none after the last.
+        if i + 1 < iterations:
+            jtj[rows], jtr[rows] = _normal_equations(
+                steps.rows(_rows(won, len(moved))), w[_rows(rows, m)], solve
+            )
+        shrink = damping[rows] * 0.3
+        damping *= 10.0
+        damping[rows] = shrink
     return theta, r, levels
+
+
+def _rows(index: np.ndarray, n: int) -> np.ndarray | slice:
+    """Give ``index`` (J,) of rows out of ``n``, or a slice of all if it holds them all
+    (ascending): the same rows, without copying them."""
+    return slice(None) if len(index) == n else index
 
 
 def fit_two_tone(
