@@ -20,6 +20,7 @@ the blur, all profiles at once.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -324,8 +325,19 @@ def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Give :func:`solve_spd`'s x for many systems, np.linalg.solve's for a few (below
     ``_SPD_MIN_ROWS``, where its one call costs less than the written-out factor's
     dozens), ``b`` (M, P) or (M, P, K)."""
-    if len(a) >= _SPD_MIN_ROWS:
-        return solve_spd(a, b)
+    return solver_for(len(a))(a, b)
+
+
+def solver_for(rows: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """Give the solver :func:`solve_small` takes for a batch of ``rows`` systems: a fit
+    that solves for parts of its batch at a time takes it for every part, so that a row's
+    numbers do not depend on how many others were solved with it (the two solvers agree to
+    rounding only)."""
+    return solve_spd if rows >= _SPD_MIN_ROWS else _solve_lapack
+
+
+def _solve_lapack(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Give np.linalg.solve's x for ``a`` (M, P, P) and ``b`` (M, P) or (M, P, K)."""
     if b.ndim == 2:
         return np.linalg.solve(a, b[..., None])[..., 0]
     return np.linalg.solve(a, b)

@@ -146,7 +146,7 @@ def sample_strip_means(
 def _sample_encoded(
     image: np.ndarray, centre_uv_px: np.ndarray, normal: np.ndarray, s_px: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Give :func:`sample_profiles`' bilinear samples as 8-bit values (M, S) (0 outside
+    """Give :func:`sample_profiles`' bilinear samples in the image's type (M, S) (0 outside
     the image), the profiles that may leave the image (C,) and where their samples do
     (C, S) bool."""
     map_x = _line_map(centre_uv_px[:, 0], normal[:, 0], s_px)
@@ -259,8 +259,10 @@ def measure_gap_lines(
     # the search window (a band of each row).
     first, count = _band_extent(s_px, centre_pred, np.full(m, float(search_px)))
     lo, hi = _band_runs(s_px, centre_pred, first, count, [(-search_px, False), (search_px, True)])
-    lag = np.arange(_band_width(count), dtype=np.int16)  # int16: 4x quicker to compare
-    in_search = (lag >= lo[:, None].astype(np.int16)) & (lag < hi[:, None].astype(np.int16))
+    width = _band_width(count)
+    index = _index_dtype(width)
+    lag = np.arange(width, dtype=index)
+    in_search = (lag >= lo[:, None].astype(index)) & (lag < hi[:, None].astype(index))
     deviation = _band_values(smooth, first, len(lag)) - row_median(smooth)[:, None]
     at = np.argmax(np.where(in_search, np.abs(deviation), -1.0), axis=1)
     dark = np.where(deviation[np.arange(m), at] <= 0, 1.0, -1.0)
@@ -410,7 +412,9 @@ def _band_runs(
     how many samples of each row's band (``first``, ``count``: :func:`_band_extent`) lie
     below it from ``centre`` (M,), shape (K, M): the samples where ``s_px - centre < bound``
     (``<=`` if inclusive). The offsets ascend along a band, so that is where a window of
-    offsets starts or ends (a run), without comparing the band's every sample.
+    offsets starts or ends (a run), without comparing the band's every sample. ``s_px``
+    must ascend strictly (a profile's positions, a step apart): one correction either way
+    does not reach past repeated values.
 
     The offsets are rounded as an array of ``s - centre`` rounds them: a search for
     ``centre + bound`` rounds otherwise and can count one sample more or fewer (samples
@@ -435,24 +439,32 @@ def _deficit(
     lo: np.ndarray, hi: np.ndarray, dark: np.ndarray,
 ) -> np.ndarray:  # fmt: skip
     """Give ``max(dark (ref - values), 0)`` (M, B) float64 in each row's window [``lo``,
-    ``hi``) of ``values`` (M, B) float32, 0 outside it; ``ref`` is ``ref_l`` (M,) before
-    ``split`` (M,) and ``ref_r`` (M,) from it, ``dark`` (M,) is 1 or -1. fmax, not clip: a
-    missing sample (NaN) has no deficit.
+    ``hi``) of ``values`` (M, B), 0 outside it; ``ref`` is ``ref_l`` (M,) before ``split``
+    (M,) and ``ref_r`` (M,) from it, ``dark`` (M,) is 1 or -1. fmax, not clip: a missing
+    sample (NaN) has no deficit.
 
-    The arithmetic is float32's (the sign flip and the clip are exact in it, as the window's
-    zeros are) on the transpose (B, M): numpy broadcasts a value per row along one long row
-    of the transpose at a fraction of the cost of M short ones.
+    The arithmetic is in the profiles' type (float32 from sample_profiles: the sign flip
+    and the clip are exact in it, as the window's zeros are) on the transpose (B, M): numpy
+    broadcasts a value per row along one long row of the transpose at a fraction of the
+    cost of M short ones.
     """
     values_t = _transpose(values)
-    # int16 indices: numpy compares them four times as fast as int64 ones.
-    lag = np.arange(len(values_t), dtype=np.int16)[:, None]
-    split, lo, hi = (x.astype(np.int16) for x in (split, lo, hi))
+    index = _index_dtype(len(values_t))
+    lag = np.arange(len(values_t), dtype=index)[:, None]
+    split, lo, hi = (x.astype(index) for x in (split, lo, hi))
     deficit = ref_r - values_t
     np.subtract(ref_l, values_t, out=deficit, where=lag < split)
     deficit *= dark.astype(np.float32)
     np.fmax(deficit, 0.0, out=deficit)
     deficit *= (lag >= lo) & (lag < hi)
     return _transpose(deficit).astype(np.float64)
+
+
+def _index_dtype(width: int) -> type:
+    """Give the integer type of sample indices into a band ``width`` samples wide: int16
+    where it holds them (numpy compares int16 four times as fast as int64; a band is a few
+    hundred samples), intp beyond."""
+    return np.int16 if width < np.iinfo(np.int16).max else np.intp
 
 
 def _transpose(values: np.ndarray) -> np.ndarray:
@@ -471,7 +483,8 @@ def _run_block(
     padded with ``pad`` (M,) or scalar."""
     width = _band_width(count)
     block = _band_values(values, start, width)
-    past = np.arange(width, dtype=np.int16) >= count[:, None].astype(np.int16)
+    index = _index_dtype(width)
+    past = np.arange(width, dtype=index) >= count[:, None].astype(index)
     np.copyto(block, pad[:, None] if np.ndim(pad) else pad, where=past)
     return block
 
@@ -489,13 +502,6 @@ def _window_median(values: np.ndarray, start: np.ndarray, count: np.ndarray) -> 
     last = values[np.arange(len(values)), np.clip(start + count - 1, 0, values.shape[1] - 1)]
     block = _run_block(values, start, count, last)
     return np.where(count > 0, row_median(block), np.nan)
-
-
-def _run_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Give each row's median over its masked samples of ``values`` (M, S), a run of
-    contiguous ones, exactly (NaN for a row with none): :func:`_run_median_at` of the runs
-    of ``mask`` (M, S)."""
-    return _run_median_at(values, np.argmax(mask, axis=1), mask.sum(axis=1))
 
 
 def _run_median_at(values: np.ndarray, start: np.ndarray, count: np.ndarray) -> np.ndarray:

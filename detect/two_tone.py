@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import erf
 
-from detect.edge_fit import _SPD_MIN_ROWS, solve_small, solve_spd
+from detect.edge_fit import solver_for
 
 
 @dataclass(frozen=True)
@@ -98,18 +98,6 @@ class TwoToneFit:
 
 
 Solver = Callable[[np.ndarray, np.ndarray], np.ndarray]
-
-
-def _batch_solver(rows: int) -> Solver:
-    """Give the solver :func:`solve_small` picks for a batch of ``rows`` systems, to serve
-    any part of that batch alike.
-
-    The fit solves for some of its rows at a time; with each part's own pick, a row's
-    numbers would depend on how many others were solved with it (the two solvers agree to
-    rounding only). A batch below the size the pick changes at has its parts below it too:
-    solve_small then picks alike for all of them.
-    """
-    return solve_spd if rows >= _SPD_MIN_ROWS else solve_small
 
 
 class _Steps(NamedTuple):
@@ -223,7 +211,7 @@ def fit_steps(
     """
     w = np.asarray(w, float)
     yw = y * w
-    return _levenberg_marquardt(yw, w, s, theta, iterations, _batch_solver(len(theta)))
+    return _levenberg_marquardt(yw, w, s, theta, iterations, solver_for(len(theta)))
 
 
 def _levenberg_marquardt(

@@ -102,7 +102,8 @@ STAGES = {
 @contextlib.contextmanager
 def stage_timer(seconds: dict[str, float]) -> Iterator[None]:
     """Time the :data:`STAGES` of recon.detect_image while in the block, each without the
-    stages it calls (a stack of the stages running), adding to ``seconds`` by name."""
+    stages it calls (a stack of the stages running), adding to ``seconds`` by name. Not
+    re-entrant: a timer within another's block counts the inner stages twice."""
     running: list[list[float]] = []  # [start, seconds of stages called] per stage running
 
     def timed(label: str, function):

@@ -212,7 +212,7 @@ def test_fit_from_window_samples_equals_fit_from_whole_profiles():
 
 def test_run_medians_equal_numpys_masked_median():
     # A step's side levels (detect.subpixel._level_step): runs of any length per row.
-    from detect.subpixel import _run_median
+    from detect.subpixel import _run_median_at
 
     rng = np.random.default_rng(0)
     values = rng.normal(size=(500, 40))
@@ -223,7 +223,44 @@ def test_run_medians_equal_numpys_masked_median():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # rows with no run: NaN
         expected = np.nanmedian(np.where(mask, values, np.nan), axis=1)
-    np.testing.assert_array_equal(_run_median(values, mask), expected)
+    got = _run_median_at(values, np.argmax(mask, axis=1), mask.sum(axis=1))
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_band_runs_count_what_masks_of_the_offsets_count():
+    # The gap lines' and step levels' windows (detect.subpixel) are found as runs of each
+    # row's band by a search: they must count exactly the samples a mask of s - centre
+    # against each bound counts, centres and bounds on samples included.
+    from detect.subpixel import _band_extent, _band_runs
+
+    rng = np.random.default_rng(3)
+    s = np.arange(-12.0, 19.0 + 1e-9, 0.25)
+    centre = np.concatenate([rng.uniform(-14.0, 21.0, 3000), rng.choice(s, 1000)])
+    reach = rng.uniform(0.0, 9.0, len(centre))
+    first, count = _band_extent(s, centre, reach)
+    bounds = [(-reach, False), (rng.choice([-2.5, 0.0, 0.75], len(centre)), True), (reach, True)]
+    got = _band_runs(s, centre, first, count, bounds)
+    band = np.arange(len(s))[None, :]
+    in_band = (band >= first[:, None]) & (band < (first + count)[:, None])
+    rel = s[None, :] - centre[:, None]
+    for k, (bound, inclusive) in enumerate(bounds):
+        below = rel <= bound[:, None] if inclusive else rel < bound[:, None]
+        np.testing.assert_array_equal(got[k], (below & in_band).sum(axis=1))
+
+
+@pytest.mark.parametrize("lines", [1, 5, 257, 258])
+def test_strip_means_of_8_bit_samples_are_the_means_of_the_profiles(lines):
+    # Summed as integers where 16 bits hold them (257 lines of 255), by float32 beyond.
+    from detect.subpixel import sample_profiles, sample_strip_means
+
+    rng = np.random.default_rng(lines)
+    image = rng.integers(0, 256, (80, 90)).astype(np.uint8)
+    centres = rng.uniform(-5.0, 95.0, (7, lines, 2))  # some strips leave the image
+    normals = np.broadcast_to([0.6, 0.8], centres.shape)
+    s = np.arange(-6.0, 6.0 + 1e-9, 0.25)
+    profiles = sample_profiles(image, centres.reshape(-1, 2), normals.reshape(-1, 2), s)
+    expected = profiles.reshape(7, lines, -1).mean(axis=1)
+    np.testing.assert_array_equal(sample_strip_means(image, centres, normals, s), expected)
 
 
 def test_row_medians_equal_numpys():
