@@ -14,12 +14,12 @@ recon.column_check: at this scale a grid shifted by a column fits about as well.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from detect.preprocess import edge_distance_map
+from detect.preprocess import _capped_distance, edge_distance_map
 from recon.camera import Camera
 from recon.chamfer_fit import (
     _DistanceMap,
@@ -68,12 +68,15 @@ class CoarsePose:
     """Result of the coarse search; ``pose`` is None on failure, with ``message`` saying why.
 
     ``cost`` is the mean capped distance (reduced px) of the model points in the picture,
-    the along-axis and the other points weighed alike.
+    the along-axis and the other points weighed alike. ``search`` holds the pictures and
+    maps the search matched against (recon.other_rows looks for another collector row on
+    them), None on failure.
     """
 
     pose: Rigid3 | None
     cost: float
     message: str = ""
+    search: _Search | None = field(default=None, repr=False, compare=False)
 
 
 def _box_count(
@@ -411,18 +414,51 @@ def coarse_pose(
     if quick:
         refined = search.refine(quick[0][1])
         if refined is not None and search.share(refined[0]) >= config.confident_share:
-            return CoarsePose(refined[0], refined[1], "")
-    quick = sorted(quick + search.quick(starts[first:]), key=lambda r: r[0])
-    for _, start in quick[: config.refine_best]:
+            return CoarsePose(refined[0], refined[1], "", search)
+    # The grid repeats along the trough: which column offset is right is decided later,
+    # from sub-pixel corners (recon.column_check), not from this coarse edge match.
+    return _best(search, quick + search.quick(starts[first:]))
+
+
+def _best(search: _Search, quick: list[tuple[float, Rigid3]], since: int = 0) -> CoarsePose:
+    """Give the best of the quick fits ``quick`` refined on the reduced picture (those in
+    a basin already refined are not again), by its cost with the prior's term, among the
+    poses the search has refined from the ``since``-th on."""
+    for _, start in sorted(quick, key=lambda r: r[0])[: search.config.refine_best]:
         search.refine(start)
     scored = [
-        (cost + _prior_cost(pose, prior, config), pose, cost)
-        for _, pose, cost in search.refined
+        (cost + _prior_cost(pose, search.prior, search.config), pose, cost)
+        for _, pose, cost in search.refined[since:]
         if np.isfinite(cost)
     ]
     if not scored:
         return CoarsePose(None, float("inf"), "no start for the coarse search")
     _, pose, cost = min(scored, key=lambda r: r[0])
-    # The grid repeats along the trough: which column offset is right is decided later,
-    # from sub-pixel corners (recon.column_check), not from this coarse edge match.
-    return CoarsePose(pose, cost, "")
+    return CoarsePose(pose, cost, "", search)
+
+
+def without(search: _Search, hidden: np.ndarray) -> _Search:
+    """Give the coarse search's pictures and maps with the features where ``hidden``
+    (h, w) bool of the reduced picture holds taken out, and no pose refined on them yet
+    (recon.other_rows looks for another collector row so, the row found hidden: a
+    translation search that saw it would go back to it)."""
+    config = search.config
+    dist = np.empty_like(search.dmap.maps)
+    for k, features in enumerate(search.dmap.maps == 0):
+        row, col = np.nonzero(features & ~hidden)
+        _capped_distance(hidden.shape, row, col, config.wide_cap_px, dist[k])
+    sf = search.scale
+    half = np.stack([cv2.resize(d, None, fx=sf, fy=sf, interpolation=cv2.INTER_AREA) for d in dist])
+    return _Search(
+        search.prior, config, search.model, search.quick_model, search.cam_r,
+        _DistanceMap(dist), search.cam_h, _DistanceMap(half * sf),
+        _Spectra(half * sf, config.wide_cap_px * sf), sf, [],
+    )  # fmt: skip
+
+
+def pose_from(search: _Search, starts: list[Rigid3]) -> CoarsePose:
+    """Give the best of ``starts`` found as the coarse search finds its own: every
+    translation reading of each start quickly refined, the best few refined on the
+    reduced picture, by their cost with the prior's term; no pose where each falls in a
+    basin the search had refined before."""
+    return _best(search, search.quick(starts), since=len(search.refined))

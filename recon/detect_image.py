@@ -16,7 +16,9 @@ Pipeline (reference study, with the prediction method as the main path):
    the last pass read without its long stretch (that is read once, for the labelling
    kept); then the rows, the grid relabelled by a row across (recon.row_check); ambiguous
    images are dropped, and so are grids whose camera lands more than four prior sigmas
-   from the drone's across the trough's axis (another collector row's);
+   from the drone's across the trough's axis (another collector row's), and images that
+   show another collector row the prior cannot tell from the one found
+   (recon.other_rows);
 4. acceptance (enough corners agree with the pose, RMS bounded) and a calibrated
    confidence per corner (detect.confidence); corners far from the pose's reprojection
    are reported missing, never moved there; those and the corners not found get a second
@@ -50,7 +52,7 @@ from detect.settings import settings_from_dict
 from detect.sharpness import Sharpness, gap_to_blur, sharpness
 from recon.camera import Camera
 from recon.clicks import CLICK_METHOD, pose_from_clicks
-from recon.coarse_pose import CoarseConfig, coarse_pose
+from recon.coarse_pose import CoarseConfig, CoarsePose, coarse_pose
 from recon.column_check import (
     ColumnConfig,
     ColumnVerdict,
@@ -64,6 +66,13 @@ from recon.cross_check import cross_check
 from recon.design import TroughDesign
 from recon.measure_pass import Pass, contour_pass, measure_pass, quick
 from recon.no_prior import NoPriorConfig, pose_without_prior
+from recon.other_rows import (
+    OtherRowsConfig,
+    admitted,
+    places_to_measure,
+    two_rows,
+)
+from recon.other_rows import message as other_rows_message
 from recon.predict import PredictConfig, Prediction, predict
 from recon.row_check import row_verdict
 from recon.transforms import Rigid3
@@ -103,6 +112,9 @@ class DetectConfig:
     # grid far from the prior across the trough's axis (_off_prior) all take it from here.
     prior_sigma_m: float = 3.0
     columns: ColumnConfig = field(default_factory=ColumnConfig)
+    # Another collector row the picture shows, as near the prior as the one found: the
+    # image is refused (recon.other_rows).
+    other_rows: OtherRowsConfig = field(default_factory=OtherRowsConfig)
     # Corners below are not reported, nor those whose standard error is above
     # max_standard_error_px. On et150-hard's flight, the corners given 0.05 to 0.2 are
     # within 0.5 px one time in five (126 corners, 0.8 px off at the median) and those
@@ -449,6 +461,9 @@ def _from_prior(
     off = _off_prior(probe[0], prior, config)
     if off:
         return off
+    other = _other_row(grey, camera, design, coarse, probe, prior, noise, config)
+    if other:
+        return other
     # Labellings are scored on whole edges: an edge cut by the border shows less of itself
     # under one labelling than another by where the border falls, not by the ids.
     whole_edges = replace(config.predict, border_edge_min_px=0.0)
@@ -496,6 +511,80 @@ def _off_prior(pose: Rigid3, prior: Rigid3, config: DetectConfig) -> str:
     )
 
 
+def _other_row(
+    grey: GreyImage, camera: Camera, design: TroughDesign, coarse: CoarsePose,
+    probe: tuple[Rigid3, Prediction, CornerMeasurements], prior: Rigid3, noise: float,
+    config: DetectConfig,
+) -> str:  # fmt: skip
+    """Give why the image is refused as showing another collector row the prior cannot
+    tell from the one ``probe`` found (recon.other_rows), or "".
+
+    Each place the reduced picture may show one at is measured as the row found was
+    (the probe's passes). A row read on the share of its corners the acceptance asks,
+    that the column test confirms, fitted with the row found as one pose and a copy of
+    the collector moved and turned about its axis (the spacing well determined), whose
+    camera the prior admits as readily, makes the image ambiguous.
+    """
+    cfg = config.other_rows
+    places = places_to_measure(
+        coarse.search, design, probe[0], prior, config.prior_sigma_m,
+        config.columns.max_prior_sigmas, cfg,
+    )  # fmt: skip
+    found_share = _found_share(probe[2])
+    for place in places:
+        read = _best_start(grey, camera, design, place, noise, config)
+        if isinstance(read, str):
+            continue
+        other = read[1]
+        share = _found_share(other[2])
+        n_found = int(other[2].found.sum())
+        if share < config.min_found_share:
+            continue
+        # A reading the column test would not confirm (its edges not shown as the design
+        # draws them: a grid laid over misread corners) is no row; tied columns are one.
+        verdict = column_verdict(
+            grey.full, camera, design, other[0], prior, config.prior_sigma_m, noise,
+            config.columns, replace(config.predict, border_edge_min_px=0.0),
+            quick(config.corners),
+        )  # fmt: skip
+        if verdict.ambiguous and not verdict.tied_offsets_m:
+            log.debug("other row: %d corners, not confirmed: %s", n_found, verdict.message)
+            continue
+        rows = two_rows(
+            camera,
+            *(
+                (f[0], f[1].points_world[f[2].found], f[2].uv_px[f[2].found])
+                for f in (probe, other)
+            ),
+        )
+        log.debug(
+            "other row: corners %d, share %.2f, fit %.2f px, %.1f +- %.2f m across",
+            n_found, share, rows.median_px, rows.spacing_m, rows.spacing_sigma_m,
+        )  # fmt: skip
+        # Corners that do not fit a moved copy of the row found do not show another row;
+        # nor do a few whose move the picture leaves loose (a row cut by the border).
+        if (
+            rows.median_px > cfg.max_fit_px
+            or rows.spacing_sigma_m > cfg.max_spacing_sigma_m
+            or rows.spacing_m < design.aperture_m
+        ):
+            continue
+        found_off, off = (
+            float(np.hypot(*(c - prior.centre())[[0, 2]]))
+            for c in (rows.first_centre, rows.second_centre)
+        )
+        if admitted(off, found_off, config.prior_sigma_m, config.columns.max_prior_sigmas, cfg):
+            return other_rows_message(
+                rows.spacing_m, found_share, share, found_off, off, config.prior_sigma_m
+            )
+    return ""
+
+
+def _found_share(meas: CornerMeasurements) -> float:
+    """Give the share of a pass's predicted corners it found (0 of none)."""
+    return float(meas.found.mean()) if len(meas.found) else 0.0
+
+
 def _best_start(
     grey: GreyImage, camera: Camera, design: TroughDesign, coarse: Rigid3, noise: float,
     config: DetectConfig,
@@ -526,7 +615,7 @@ def _best_start(
         # move from: the neighbours are tried, and the start that finds the largest share
         # of its corners kept (et150-lawnmower's view 15: 9 of 20 corners a column off,
         # its test then found at most 6 under any offset; 29 of 34 from the next column).
-        found_share = float(probe[2].found.mean()) if len(probe[2].found) else 0.0
+        found_share = _found_share(probe[2])
         if best is None or found_share > best[0]:
             best = (found_share, start, probe)
         if found_share >= config.start_found_share:

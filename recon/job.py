@@ -36,9 +36,10 @@ CACHE_VERSION = 4  # bump when the cache's format changes (2: alternatives, 3: s
 # 4: sigma_px)
 # The recon modules of the detector (besides detect/): their code is part of the cache key.
 _DETECTOR_MODULES = (
-    "camera", "chamfer_fit", "checks", "clicks", "coarse_pose", "column_check", "cross_check",
-    "design", "detect_image", "files", "lattice_evidence", "lattice_fit", "lattice_labels",
-    "measure_pass", "no_prior", "predict", "robust_pnp", "row_check", "transforms",
+    "axis_lines", "camera", "chamfer_fit", "checks", "clicks", "coarse_pose", "column_check",
+    "cross_check", "design", "detect_image", "files", "lattice_evidence", "lattice_fit",
+    "lattice_labels", "measure_pass", "no_prior", "other_rows", "predict", "robust_pnp",
+    "row_check", "transforms",
 )  # fmt: skip
 
 

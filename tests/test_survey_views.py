@@ -10,6 +10,7 @@ corners right, or the image skipped for the reason it states.
 from __future__ import annotations
 
 import logging
+import re
 
 import numpy as np
 
@@ -214,6 +215,44 @@ NEXT_ROW = {
 }
 
 
+# Two modules seen obliquely from 20 m, the next collector row either side, the prior
+# 7.7 m off across the rows: about as far from the collector's camera as from the next
+# row's (8.2 m). The grid was read on a corner of the next row at the picture's edge, its
+# camera 9.2 m across from the drone's (3 prior sigmas of 3 m, within the four allowed):
+# 21 ids wrong, 1000 px off, at confidences to 0.99.
+PRIOR_MIDWAY = {
+    "name": "survey-prior-midway",
+    "design": "et150",
+    "modules": 2,
+    "seed": 174972,
+    "errors": _ERRORS,
+    "flight": {
+        "pattern": "oblique",
+        "views": 16,
+        "altitude_m": [18.61, 24.02],
+        "radius_m": 19.56,
+        "pitch_deg": 39.6,
+        "yaw_deg": 141.8,
+        "look_jitter_m": 0.19,
+        "prior_position_sigma_m": 4.63,
+        "prior_angle_sigma_deg": 0.66,
+    },
+    "camera": _CAMERA,
+    "conditions": {
+        "sun_elevation_deg": 40.5,
+        "sun_azimuth_deg": 50.7,
+        "tracking_angle_deg": 18.1,
+        "soiling": 0.193,
+        "vignetting": 0.125,
+        "blur_px": 0.85,
+        "noise": 0.0159,
+        "shot_noise": 0.0335,
+        "jpeg_quality": 89,
+        "neighbour_rows": 1,
+    },
+}
+
+
 def _detect(data: dict, view: int):
     scene = build_scene(scene_from_dict(data))
     grey = grey_from_bytes(render_image(scene, view), scene.image_names[view])
@@ -276,3 +315,14 @@ def test_a_grid_read_on_the_next_collector_row_is_not_taken():
     assert _wrong(scene, 0, result) == 0
     assert result.skipped.startswith("the grid found puts the camera 14.9 m"), result.skipped
     assert result.skipped.endswith("another collector row?")
+
+
+def test_a_prior_midway_between_two_rows_is_refused(caplog):
+    caplog.set_level(logging.ERROR)
+    scene, result = _detect(PRIOR_MIDWAY, 11)
+    # The other-row test (recon.other_rows) reads the collector itself, the whole row in
+    # the picture, 17.3 m across from the corner read; the prior cannot tell them apart.
+    assert _wrong(scene, 11, result) == 0
+    match = re.match(r"another collector row ([\d.]+) m across", result.skipped)
+    assert match, result.skipped
+    assert abs(float(match.group(1)) - 17.3) < 1.0
