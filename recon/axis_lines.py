@@ -157,9 +157,8 @@ class AxisLines:
         z = edges_m[None, :, 1] + moves_m[:, 2:] - centre[2]
         psi = (np.arctan2(z, x) - self.psi0 + np.pi) % (2 * np.pi) - np.pi
         trace = np.hypot(x, z)
-        # The segment's ends, seen along its plane.
+        # The segment's ends, seen along its plane (y_m ascends, the trace is positive).
         eta = np.arctan2(np.subtract.outer(np.asarray(y_m), centre[1])[:, None, None], trace)
-        eta = np.sort(eta, axis=0)
         last = np.array(self.features.shape) - 1
         half = half_width_px * self.pixel_rad
 
@@ -171,9 +170,9 @@ class AxisLines:
         rows = (bins(psi - half, 0, False), bins(psi + half, 0, True))
         cols = (bins(eta[0], 1, False), bins(eta[1], 1, True))
         ends = np.empty((*x.shape, 2, 3))
-        ends[..., 0] = (x + self.cam_from_world.centre()[0])[..., None]
+        ends[..., 0] = (x + centre[0])[..., None]
         ends[..., 1] = np.asarray(y_m)
-        ends[..., 2] = (z + self.cam_from_world.centre()[2])[..., None]
+        ends[..., 2] = (z + centre[2])[..., None]
         length = _length_px(self.camera, self.cam_from_world, ends)
         return length, self._box(self.features, rows, cols)
 

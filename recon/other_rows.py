@@ -21,8 +21,9 @@ across and turned about its axis (:func:`two_rows`), with the spacing well deter
 makes the image ambiguous: it is refused. A flight does not settle it: its views' priors
 err alike.
 
-Rows are taken to stand side by side, level along the axis (the places have no move
-along y); a field whose rows are staggered along the axis is not searched for them. The
+Rows are taken to stand side by side across the axis, with no offset along it (the
+places have no move along y); a field whose rows are staggered along the axis is not
+searched for them. The
 scan costs some 20 ms a survey view; a row lined well enough to be looked at costs a
 search and a measuring pass more, a second or so.
 """
@@ -128,11 +129,12 @@ def message(
     spacing_m: float, found_share: float, other_share: float, found_off_m: float,
     other_off_m: float, prior_sigma_m: float,
 ) -> str:  # fmt: skip
-    """Give why an image showing another row the prior cannot tell apart is refused."""
+    """Give why an image showing another row the prior does not rule out is refused (the
+    other row may be the likelier: it is not read instead)."""
     return (
         f"another collector row {spacing_m:.1f} m across is read too ({other_share:.0%} of its"
-        f" corners found, the row found {found_share:.0%}) and the prior cannot tell them apart"
-        f" (camera {found_off_m:.1f} m and {other_off_m:.1f} m across the axis from the"
+        f" corners found, the row found {found_share:.0%}) and the prior does not favour the row"
+        f" found (camera {found_off_m:.1f} m and {other_off_m:.1f} m across the axis from the"
         f" drone's, prior sigma {prior_sigma_m:.1f} m)"
     )
 
@@ -226,15 +228,24 @@ def two_rows(
     ra, ta, rb, tb = poses(fit.x)
     centres = (-ra.T @ ta, -rb.T @ tb)
     inliers = residual_px < inlier_px
-    jac = fit.jac[np.repeat(inliers, 2)]
+    # The plain Jacobian (scipy's is weighed by the robust loss: nought beyond f_scale),
+    # by central differences.
+    step = 1e-6
+    plain = np.stack(
+        [
+            (residual(fit.x + e) - residual(fit.x - e)) / (2 * step)
+            for e in np.eye(len(fit.x)) * step
+        ],
+        axis=1,
+    )
+    jac = plain[np.repeat(inliers, 2)]
     if min(int(np.sum(r < inlier_px)) for r in rows) < min_inliers or (
         np.linalg.matrix_rank(jac) < len(fit.x)
     ):
         return TwoRows(*centres, spacing(fit.x), float("inf"), median_px)
     # The noise per coordinate from the median residual (a 2-D Rayleigh's median is 1.18
-    # sigma); the spacing's slope by central differences.
+    # sigma); the spacing's slope by central differences too.
     noise_px = float(np.median(residual_px)) / 1.1774
-    step = 1e-6
     slope = np.array([
         (spacing(fit.x + e) - spacing(fit.x - e)) / (2 * step) for e in np.eye(len(fit.x)) * step
     ])  # fmt: skip

@@ -165,6 +165,11 @@ def test_line_tables_count_a_moved_collectors_line_features_on_its_lines_only():
     length, features = lines.support(edges, y_m, np.stack([move, between]), HALF_WIDTH_PX)
     np.testing.assert_array_equal(features[0], [len(uv) for uv in per_line])
     assert features[1].sum() == 0
+    # The lines run on beyond the collector's ends: features there are not its.
+    beyond = _line_features(design, first, move + np.array([0.0, y_m[1] - y_m[0] + 0.2, 0.0]))
+    lines = AxisLines.of(CAMERA, first, np.concatenate(beyond))
+    assert sum(map(len, beyond)) > 100, "the lines beyond must be in view"
+    assert lines.support(edges, y_m, move[None], HALF_WIDTH_PX)[1].sum() == 0
     # Each line's length in the picture (drawn without the lens's distortion: a few %).
     np.testing.assert_allclose(length[0], _line_length_px(design, first, move), rtol=0.05)
 

@@ -219,7 +219,8 @@ NEXT_ROW = {
 # 7.7 m off across the rows: about as far from the collector's camera as from the next
 # row's (8.2 m). The grid was read on a corner of the next row at the picture's edge, its
 # camera 9.2 m across from the drone's (3 prior sigmas of 3 m, within the four allowed):
-# 21 ids wrong, 1000 px off, at confidences to 0.99.
+# 21 ids wrong, 1000 px off, at confidences to 0.99. (Fitted with the whole row beside it,
+# read too, the two cameras stand 9.8 and 7.6 m from the drone's.)
 PRIOR_MIDWAY = {
     "name": "survey-prior-midway",
     "design": "et150",
@@ -321,7 +322,8 @@ def test_a_prior_midway_between_two_rows_is_refused(caplog):
     caplog.set_level(logging.ERROR)
     scene, result = _detect(PRIOR_MIDWAY, 11)
     # The other-row test (recon.other_rows) reads the collector itself, the whole row in
-    # the picture, 17.3 m across from the corner read; the prior cannot tell them apart.
+    # the picture, 17.2 m across from the corner read (the field's 17.3 m); the prior does
+    # not favour the corner's row.
     assert _wrong(scene, 11, result) == 0
     match = re.match(r"another collector row ([\d.]+) m across", result.skipped)
     assert match, result.skipped
