@@ -86,12 +86,14 @@ class OtherRowsConfig:
     # design would ask for millions).
     max_places: int = 10_000
     max_chamfer_places: int = 2_000
-    # A row read there (recon.detect_image) counts if its corners and the row found's fit
+    # A row read there (recon.detect_image: on the share of its corners the acceptance
+    # asks, confirmed by the column test) counts if its corners and the row found's fit
     # one pose and a moved copy of the collector to this median residual (px; rows read
-    # right: 0.14 px on a clear picture to 1.5 px on a survey view 20 m up through blur
-    # and JPEG; read a row or more off: 4 to 8 px), and the picture gives the rows'
-    # spacing to this standard error (m; 0.4 to 0.6 m on that survey view; a few corners
-    # of a row cut by the border: 1.4 to 2 m). The prior's errors are metres.
+    # right: 0.14 px on a clear picture to 1.3 px on a survey view 20 m up through blur
+    # and JPEG; read a labelling off: 8 px), and the picture gives the rows' spacing to
+    # this standard error (m; that survey view's 0.02 m; a row cut by the border, one
+    # facet of it, leaves it about twice as loose as a whole row on the test views). The
+    # prior's errors are metres.
     max_fit_px: float = 2.5
     max_spacing_sigma_m: float = 1.0
 
