@@ -320,6 +320,23 @@ class _Search:
     scale: float  # its pixels per reduced pixel
     refined: list[tuple[Rigid3, Rigid3, float]]  # start, refined pose, cost (px)
 
+    @classmethod
+    def on(
+        cls, prior: Rigid3, config: CoarseConfig, model: _Model, quick_model: _Model,
+        cam_r: Camera, cam_h: Camera, scale: float, dist: np.ndarray,
+    ) -> _Search:  # fmt: skip
+        """Give the search of the reduced picture's distance maps ``dist`` (2, h, w), the
+        translation search's picture ``scale`` of it (camera ``cam_h``), no pose refined
+        yet."""
+        half = np.stack([
+            cv2.resize(d, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) for d in dist
+        ])  # fmt: skip
+        return cls(
+            prior, config, model, quick_model, cam_r, _DistanceMap(dist), cam_h,
+            _DistanceMap(half * scale), _Spectra(half * scale, config.wide_cap_px * scale),
+            scale, [],
+        )  # fmt: skip
+
     def quick(self, starts: list[Rigid3]) -> list[tuple[float, Rigid3]]:
         """Give every translation reading of ``starts`` refined quickly on the search's
         picture, with its cost (reduced px, with the prior's term)."""
@@ -399,12 +416,10 @@ def coarse_pose(
     # picture about 250 px long (at most half the reduced one): several times cheaper, and
     # the wide cap gives it a basin a rotated or rescaled model still falls into.
     sf = min(0.5, config.search_px / max(reduced.shape))
-    half = np.stack([cv2.resize(d, None, fx=sf, fy=sf, interpolation=cv2.INTER_AREA) for d in dist])
-    search = _Search(
+    search = _Search.on(
         prior, config, _Model.of(design, config.points_per_edge),
-        _Model.of(design, config.quick_points_per_edge), cam_r, _DistanceMap(dist),
-        camera.scaled(factor * sf), _DistanceMap(half * sf),
-        _Spectra(half * sf, config.wide_cap_px * sf), sf, [],
+        _Model.of(design, config.quick_points_per_edge), cam_r, camera.scaled(factor * sf), sf,
+        dist,
     )  # fmt: skip
     starts = _starts(prior, search.model, config)
     # The prior's own scale first (every turn): when its best fit lies on the image's
@@ -447,12 +462,9 @@ def without(search: _Search, hidden: np.ndarray) -> _Search:
     for k, features in enumerate(search.dmap.maps == 0):
         row, col = np.nonzero(features & ~hidden)
         _capped_distance(hidden.shape, row, col, config.wide_cap_px, dist[k])
-    sf = search.scale
-    half = np.stack([cv2.resize(d, None, fx=sf, fy=sf, interpolation=cv2.INTER_AREA) for d in dist])
-    return _Search(
-        search.prior, config, search.model, search.quick_model, search.cam_r,
-        _DistanceMap(dist), search.cam_h, _DistanceMap(half * sf),
-        _Spectra(half * sf, config.wide_cap_px * sf), sf, [],
+    return _Search.on(
+        search.prior, config, search.model, search.quick_model, search.cam_r, search.cam_h,
+        search.scale, dist,
     )  # fmt: skip
 
 

@@ -461,12 +461,12 @@ def _from_prior(
     off = _off_prior(probe[0], prior, config)
     if off:
         return off
-    other = _other_row(grey, camera, design, coarse, probe, prior, noise, config)
-    if other:
-        return other
     # Labellings are scored on whole edges: an edge cut by the border shows less of itself
     # under one labelling than another by where the border falls, not by the ids.
     whole_edges = replace(config.predict, border_edge_min_px=0.0)
+    other = _other_row(grey, camera, design, coarse, probe, prior, noise, config, whole_edges)
+    if other:
+        return other
     verdict = column_verdict(
         grey.full, camera, design, probe[0], prior, config.prior_sigma_m, noise, config.columns,
         whole_edges, quick(config.corners),
@@ -514,10 +514,11 @@ def _off_prior(pose: Rigid3, prior: Rigid3, config: DetectConfig) -> str:
 def _other_row(
     grey: GreyImage, camera: Camera, design: TroughDesign, coarse: CoarsePose,
     probe: tuple[Rigid3, Prediction, CornerMeasurements], prior: Rigid3, noise: float,
-    config: DetectConfig,
+    config: DetectConfig, whole_edges: PredictConfig,
 ) -> str:  # fmt: skip
     """Give why the image is refused as showing another collector row the prior cannot
-    tell from the one ``probe`` found (recon.other_rows), or "".
+    tell from the one ``probe`` found (recon.other_rows), or "". ``whole_edges`` is the
+    prediction the column test scores labellings with.
 
     Each place the reduced picture may show one at is measured as the row found was
     (the probe's passes). A row read on the share of its corners the acceptance asks,
@@ -544,8 +545,7 @@ def _other_row(
         # draws them: a grid laid over misread corners) is no row; tied columns are one.
         verdict = column_verdict(
             grey.full, camera, design, other[0], prior, config.prior_sigma_m, noise,
-            config.columns, replace(config.predict, border_edge_min_px=0.0),
-            quick(config.corners),
+            config.columns, whole_edges, quick(config.corners),
         )  # fmt: skip
         if verdict.ambiguous and not verdict.tied_offsets_m:
             log.debug("other row: %d corners, not confirmed: %s", n_found, verdict.message)
@@ -569,10 +569,7 @@ def _other_row(
             or rows.spacing_m < design.aperture_m
         ):
             continue
-        found_off, off = (
-            float(np.hypot(*(c - prior.centre())[[0, 2]]))
-            for c in (rows.first_centre, rows.second_centre)
-        )
+        found_off, off = (across_axis_m(pose, prior) for pose in (rows.first, rows.second))
         if admitted(off, found_off, config.prior_sigma_m, config.columns.max_prior_sigmas, cfg):
             return other_rows_message(
                 rows.spacing_m, found_share, share, found_off, off, config.prior_sigma_m

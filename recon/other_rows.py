@@ -30,6 +30,7 @@ search and a measuring pass more, a second or so.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -153,8 +154,8 @@ class TwoRows:
 
     Attributes
     ----------
-    first_centre, second_centre : (3,) ndarray
-        The camera centre under each row (trough frame, m).
+    first, second : Rigid3
+        ``cam_from_world`` under each row, as fitted together.
     spacing_m, spacing_sigma_m : float
         How far the second row stands from the first across the trough's axis (the second
         row's origin in the first's frame, in the plane normal to y), and its standard
@@ -164,11 +165,18 @@ class TwoRows:
         the fit, robust, leaves off.
     """
 
-    first_centre: np.ndarray
-    second_centre: np.ndarray
+    first: Rigid3
+    second: Rigid3
     spacing_m: float
     spacing_sigma_m: float
     median_px: float
+
+
+def _central_jacobian(
+    f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, step: float = 1e-6
+) -> np.ndarray:
+    """Give the Jacobian (M, N) of ``f`` (N,) -> (M,) at ``x`` by central differences."""
+    return np.stack([(f(x + e) - f(x - e)) / (2 * step) for e in np.eye(len(x)) * step], axis=1)
 
 
 def two_rows(
@@ -228,32 +236,21 @@ def two_rows(
     rows = (residual_px[: len(uv_a)], residual_px[len(uv_a) :])
     median_px = max(float(np.median(r)) for r in rows)
     ra, ta, rb, tb = poses(fit.x)
-    centres = (-ra.T @ ta, -rb.T @ tb)
+    fitted = (Rigid3(ra, ta), Rigid3(rb, tb))
     inliers = residual_px < inlier_px
-    # The plain Jacobian (scipy's is weighed by the robust loss: nought beyond f_scale),
-    # by central differences.
-    step = 1e-6
-    plain = np.stack(
-        [
-            (residual(fit.x + e) - residual(fit.x - e)) / (2 * step)
-            for e in np.eye(len(fit.x)) * step
-        ],
-        axis=1,
-    )
-    jac = plain[np.repeat(inliers, 2)]
+    # The plain Jacobian (scipy's is weighed by the robust loss: nought beyond f_scale).
+    jac = _central_jacobian(residual, fit.x)[np.repeat(inliers, 2)]
     if min(int(np.sum(r < inlier_px)) for r in rows) < min_inliers or (
         np.linalg.matrix_rank(jac) < len(fit.x)
     ):
-        return TwoRows(*centres, spacing(fit.x), float("inf"), median_px)
+        return TwoRows(*fitted, spacing(fit.x), float("inf"), median_px)
     # The noise per coordinate from the median residual (a 2-D Rayleigh's median is 1.18
-    # sigma); the spacing's slope by central differences too.
+    # sigma).
     noise_px = float(np.median(residual_px)) / 1.1774
-    slope = np.array([
-        (spacing(fit.x + e) - spacing(fit.x - e)) / (2 * step) for e in np.eye(len(fit.x)) * step
-    ])  # fmt: skip
+    slope = _central_jacobian(lambda x: np.array([spacing(x)]), fit.x)[0]
     cov = np.linalg.inv(jac.T @ jac) * noise_px**2
     sigma = float(np.sqrt(max(slope @ cov @ slope, 0.0)))
-    return TwoRows(*centres, spacing(fit.x), sigma, median_px)
+    return TwoRows(*fitted, spacing(fit.x), sigma, median_px)
 
 
 def admitted(

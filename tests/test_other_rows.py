@@ -81,8 +81,8 @@ def test_two_rows_gives_both_cameras_exactly_from_noise_free_corners(turn_deg):
         (_nudged(first, rng), *_corners(design, first)),
         (_nudged(second, rng), *_corners(design, second)),
     )
-    np.testing.assert_allclose(rows.first_centre, first.centre(), atol=1e-6)
-    np.testing.assert_allclose(rows.second_centre, second.centre(), atol=1e-6)
+    np.testing.assert_allclose(rows.first.centre(), first.centre(), atol=1e-6)
+    np.testing.assert_allclose(rows.second.centre(), second.centre(), atol=1e-6)
     assert rows.median_px < 1e-6
     # The spacing is the rows', not the cameras' distance (1 degree turns those 0.09 m).
     assert rows.spacing_m == pytest.approx(SPACING_M, abs=1e-6)
